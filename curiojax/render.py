@@ -12,7 +12,7 @@ import numpy as np
 from curiojax import scene as sc
 from curiojax.features import FeatureConfig, features
 from curiojax.io import savez_atomic, write_bytes_atomic
-from curiojax.scan import ScannerConfig, add_noise, directions, downscale, scan_raw, sensor_origin, world_directions
+from curiojax.scan import ScannerConfig, add_noise, downscale, grid_world_directions, scan_raw, sensor_origin
 
 KIND_COLOURS = ("tab:red", "tab:green", "tab:orange", "tab:blue")
 
@@ -113,7 +113,7 @@ def scan_command(args) -> int:
     ranges, info = jax.jit(scan_raw, static_argnums=2)(scene, pose, scanner)
     ranges = add_noise(k_noise, ranges, scanner)
     if args.save:
-        dirs = np.asarray(world_directions(pose, directions(scanner.height, scanner.width, scanner)), np.float32)
+        dirs = np.asarray(grid_world_directions(pose, scanner.height, scanner.width, scanner), np.float32)
         origin = np.asarray(sensor_origin(pose, scanner), np.float32)
         savez_atomic(args.save, ranges=np.asarray(ranges, np.float32),
                      origins=np.broadcast_to(origin, dirs.shape).copy(), dirs=dirs,

@@ -108,6 +108,18 @@ def directions(rows: int, cols: int, config: ScannerConfig) -> jax.Array:
                       jnp.broadcast_to(jnp.sin(el)[:, None], (rows, cols))], -1)
 
 
+def grid_world_directions(pose: jax.Array, rows: int, cols: int, config: ScannerConfig) -> jax.Array:
+    """(rows, cols, 3) unit world directions of the scanner's ray grid at a robot pose (x, y, yaw)."""
+    el, az = angles(rows, cols, config)
+    return _grid_dirs(el[:, None], az[None, :] + pose[2])
+
+
+def _grid_dirs(el, az_world):
+    """Unit world directions (..., 3) from broadcastable elevations and world azimuths (rad)."""
+    ce = jnp.cos(el)
+    return jnp.stack(jnp.broadcast_arrays(ce * jnp.cos(az_world), ce * jnp.sin(az_world), jnp.sin(el)), -1)
+
+
 def sensor_origin(pose: jax.Array, config: ScannerConfig) -> jax.Array:
     """(3,) world position of the scanner (m) for a robot pose (x, y, yaw)."""
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
@@ -175,7 +187,11 @@ def convex_hit(o: jax.Array, d: jax.Array, half: jax.Array, quad: jax.Array, r2:
         t_out = jnp.minimum(t_out, jnp.maximum(t1, t2))
         a, b, c = a + qk * dk * dk, b + qk * ok * dk, c + qk * ok * ok
     c = c - r2
-    disc = b * b - a * c
+    # b^2 - a c by Lagrange's identity, a r^2 - sum_{i<j} q_i q_j (o_i d_j - o_j d_i)^2: no cancellation
+    # of large terms, so rays grazing a sphere or cylinder resolve to within float32 rounding of the rim.
+    cross = sum(quad[..., i] * quad[..., j] * (o[..., i] * d[..., j] - o[..., j] * d[..., i]) ** 2
+                for i, j in ((0, 1), (0, 2), (1, 2)))
+    disc = a * r2 - cross
     has_a = a > 1e-9
     root = jnp.sqrt(jnp.maximum(disc, 0.0))
     # Stable roots of a t^2 + 2 b t + c: q = -(b + sign(b) root), t = q / a and c / q.
@@ -217,6 +233,16 @@ def cast_dense(prims: Primitives, origin: jax.Array, d: jax.Array) -> jax.Array:
     o_loc, d_loc = _local(prims.rot[None], prims.centre[None], origin, d[:, None, :])
     t = convex_hit(o_loc, d_loc, prims.half[None], prims.quad[None], prims.r2[None])
     return jnp.min(jnp.where(prims.valid[None], t, jnp.inf), axis=-1)
+
+
+def cast_rays(scene: Scene, origin: jax.Array, dirs: jax.Array, max_range: float) -> jax.Array:
+    """Ranges (...) in metres along unit world directions dirs (..., 3) from a world point origin (3,):
+    nearest hit among the objects, floor and walls, every object tested; `max_range` when nothing is hit.
+    The exact reference for `scan_raw`'s culling, and a caster for arbitrary rays."""
+    flat = dirs.reshape(-1, 3)
+    t = jnp.minimum(environment_hit(origin, flat, scene.room_size, scene.wall_height),
+                    cast_dense(primitives(scene), origin, flat))
+    return jnp.minimum(t, max_range).reshape(dirs.shape[:-1])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -272,8 +298,8 @@ def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfi
     # candidate axis. Built by broadcasting so XLA fuses them into the intersection kernel.
     el_t = el.reshape(tr, 1, t, 1, 1)
     az_t = az.reshape(1, tc, 1, t, 1) + pose[2]
-    ce = jnp.cos(el_t)
-    d = (ce * jnp.cos(az_t), ce * jnp.sin(az_t), jnp.sin(el_t) + 0.0 * az_t)
+    d_tiles = _grid_dirs(el_t, az_t)
+    d = (d_tiles[..., 0], d_tiles[..., 1], d_tiles[..., 2])
     take = lambda a: a[idx][:, :, None, None]                                       # (Tr, Tc, 1, 1, K, ...)
     rot, half, quad = take(prims.rot), take(prims.half), take(prims.quad)
     o_loc = jnp.sum(rot * (origin - take(prims.centre))[..., :, None], axis=-2)
@@ -281,7 +307,7 @@ def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfi
                        for i in range(3)], -1)
     t_obj = convex_hit(o_loc, d_loc, half, quad, take(prims.r2))
     t_obj = jnp.where(jnp.isfinite(cand_near)[:, :, None, None], t_obj, jnp.inf).min(axis=-1)
-    t_env = environment_hit(origin, jnp.stack([a[..., 0] for a in d], -1), scene.room_size, scene.wall_height)
+    t_env = environment_hit(origin, d_tiles[..., 0, :], scene.room_size, scene.wall_height)
     hit = jnp.minimum(t_env, t_obj)                                                 # (Tr, Tc, t, t)
     uncertified = ~(hit <= cert[:, :, None, None])
     hit = hit.transpose(0, 2, 1, 3).reshape(rows, cols)
@@ -292,7 +318,7 @@ def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfi
     if budget > 0:
         flat = jnp.flatnonzero(uncertified.ravel(), size=budget, fill_value=0)
         redo = jnp.arange(budget) < n_unc
-        d_flat = world_directions(pose, directions(rows, cols, config)).reshape(-1, 3)[flat]
+        d_flat = grid_world_directions(pose, rows, cols, config).reshape(-1, 3)[flat]
         fixed = jnp.minimum(environment_hit(origin, d_flat, scene.room_size, scene.wall_height),
                             cast_dense(prims, origin, d_flat))
         hit_flat = hit.ravel()
