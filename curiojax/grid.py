@@ -1,0 +1,271 @@
+"""The sweep: actions x orderings x settings (selection rule, n_bootstrap, tau) under one `jit`.
+
+For every ordering (a random permutation of the candidate pool) and every distinct n_bootstrap, the
+first n_bootstrap candidates of the ordering are the bootstrap set: ReliefF on it picks the top-m
+features of each action (the distances are shared by the actions, which differ only in y), the
+features are standardised with the bootstrap set's mean and standard deviation (a feature whose std
+there is below 1e-6 is centred only), and the SVM of `curiojax.learner` is trained on it and then run
+over the rest of the ordering under each setting with that n_bootstrap. The models kept at the
+checkpoints (`GridConfig.checkpoints`: every `curve_every` interactions and the `report_at` counts) are
+scored on the test set at the end, in one batched product per setting.
+
+Memory: per ordering and action, each distinct n_bootstrap holds the pool's selected features (n, m),
+the test set's (n_test, m) and the kernel (n, n), float32; `orderings_per_chunk` orderings are run at
+a time (default: as many as fit `memory_budget()`), the chunks one after the other inside the `jit`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from curiojax import learner, relief
+from curiojax.scene import ConfigError
+
+
+def _check(cond: bool, field: str, allowed: str, value) -> None:
+    if not cond:
+        raise ConfigError(f"{field} must be {allowed} (got {value!r})")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LearnData:
+    """A labelled pool and test set; actions share the features and differ in labels.
+
+    X_train: (n, d) float32 candidate features. y_train: (A, n) int32 labels in {0, 1} (1 = traversable).
+    X_test: (n_test, d) float32. y_test: (A, n_test) int32.
+    """
+
+    X_train: jax.Array
+    y_train: jax.Array
+    X_test: jax.Array
+    y_test: jax.Array
+
+    @classmethod
+    def create(cls, X_train, y_train, X_test, y_test) -> "LearnData":
+        """Checked construction; y of shape (n,) is taken as one action."""
+        X_train, X_test = np.asarray(X_train, np.float32), np.asarray(X_test, np.float32)
+        y_train, y_test = np.atleast_2d(np.asarray(y_train)), np.atleast_2d(np.asarray(y_test))
+        _check(X_train.ndim == 2 and X_train.shape[0] >= 2, "X_train", "a 2-D array (n >= 2, d)", X_train.shape)
+        _check(X_test.ndim == 2 and X_test.shape[1] == X_train.shape[1], "X_test",
+               f"a 2-D array (n_test, {X_train.shape[1]})", X_test.shape)
+        _check(bool(np.isfinite(X_train).all() and np.isfinite(X_test).all()), "X_train/X_test",
+               "finite", "non-finite values")
+        _check(y_train.shape[1:] == (X_train.shape[0],), "y_train", f"of shape (A, {X_train.shape[0]})", y_train.shape)
+        _check(y_test.shape == (y_train.shape[0], X_test.shape[0]), "y_test",
+               f"of shape ({y_train.shape[0]}, {X_test.shape[0]})", y_test.shape)
+        for name, y in (("y_train", y_train), ("y_test", y_test)):
+            _check(bool(np.isin(y, (0, 1)).all()), name, "labels in {0, 1}", np.unique(y)[:5].tolist())
+        return cls(jnp.asarray(X_train), jnp.asarray(y_train, jnp.int32), jnp.asarray(X_test),
+                   jnp.asarray(y_test, jnp.int32))
+
+
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """rule: "curious", "random" or "lasvm" (see `curiojax.learner`). n_bootstrap: bootstrap samples.
+    tau: curiosity threshold in margin units (used by "curious" only; inf = interact always)."""
+
+    rule: str = "curious"
+    n_bootstrap: int = 50
+    tau: float = 0.5
+
+
+# Fig. 5: n_bootstrap at tau = 0.5; Fig. 6: tau at n_bootstrap = 50 (its tau = 0.5 run repeats one of Fig. 5's).
+PAPER_SETTINGS = (tuple(Setting("curious", nb, 0.5) for nb in (10, 25, 50, 100))
+                  + tuple(Setting("curious", 50, t) for t in (0.05, 0.1, 0.5, 1.0, math.inf)))
+BEYOND_SETTINGS = (Setting("random", 50, math.inf), Setting("lasvm", 50, math.inf))
+
+
+@dataclasses.dataclass(frozen=True)
+class GridConfig:
+    """settings: the (rule, n_bootstrap, tau) cells. n_orderings: random orderings of the pool.
+    n_select: features kept by ReliefF (m). relief_k: ReliefF hits and misses per sample.
+    report_at: interaction counts reported; curve_every: learning-curve spacing (interactions).
+    svm: the learner's settings. orderings_per_chunk: orderings run at once (None: as fit memory)."""
+
+    settings: tuple[Setting, ...] = PAPER_SETTINGS
+    n_orderings: int = 10
+    n_select: int = 2500
+    relief_k: int = 10
+    report_at: tuple[int, ...] = (100, 250, 400)
+    curve_every: int = 10
+    svm: learner.SVMConfig = learner.SVMConfig()
+    orderings_per_chunk: int | None = None
+
+    @property
+    def checkpoints(self) -> tuple[int, ...]:
+        """Sorted interaction counts at which the model is kept and scored."""
+        top = max(self.report_at)
+        return tuple(sorted(set(range(self.curve_every, top + 1, self.curve_every)) | set(self.report_at)))
+
+    @property
+    def bootstrap_sizes(self) -> tuple[int, ...]:
+        """The distinct n_bootstrap values, ascending: one ReliefF selection each per ordering and action."""
+        return tuple(sorted({s.n_bootstrap for s in self.settings}))
+
+    def validate(self, data: LearnData) -> None:
+        n, d = data.X_train.shape
+        _check(len(self.settings) >= 1, "settings", "a non-empty tuple of Setting", self.settings)
+        for i, s in enumerate(self.settings):
+            _check(s.rule in learner.RULES, f"settings[{i}].rule", f"one of {sorted(learner.RULES)}", s.rule)
+            _check(isinstance(s.n_bootstrap, int) and 1 <= s.n_bootstrap < n, f"settings[{i}].n_bootstrap",
+                   f"an integer in 1..{n - 1} (the pool has {n} candidates)", s.n_bootstrap)
+            _check(float(s.tau) >= 0, f"settings[{i}].tau", "in [0, inf]", s.tau)
+        _check(self.n_orderings >= 1, "n_orderings", ">= 1", self.n_orderings)
+        _check(1 <= self.n_select <= d, "n_select", f"in 1..{d} (the number of features)", self.n_select)
+        _check(self.relief_k >= 1, "relief_k", ">= 1", self.relief_k)
+        _check(len(self.report_at) >= 1 and all(int(c) >= 1 for c in self.report_at), "report_at",
+               "a non-empty tuple of interaction counts >= 1", self.report_at)
+        _check(self.curve_every >= 1, "curve_every", ">= 1", self.curve_every)
+        _check(self.svm.C > 0, "svm.C", "> 0", self.svm.C)
+        _check(self.svm.reprocess >= 0, "svm.reprocess", ">= 0", self.svm.reprocess)
+        _check(self.svm.tol > 0, "svm.tol", "> 0", self.svm.tol)
+        _check(self.svm.bootstrap_steps >= 1, "svm.bootstrap_steps", ">= 1", self.svm.bootstrap_steps)
+        _check(self.svm.n_candidates >= 1, "svm.n_candidates", ">= 1", self.svm.n_candidates)
+        _check(self.orderings_per_chunk is None or self.orderings_per_chunk >= 1, "orderings_per_chunk",
+               "None or >= 1", self.orderings_per_chunk)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class GridResult:
+    """Axes: A actions, O orderings, S settings (as in GridConfig.settings), Q checkpoints, U distinct
+    n_bootstrap (GridConfig.bootstrap_sizes), m selected features.
+
+    accuracy: (A, O, S, Q) float32 test accuracy (fraction) of the model at each checkpoint.
+    reached: (A, O, S, Q) bool the checkpoint's interaction happened; else the final model was scored.
+    consumed: (A, O, S, Q) int32 candidates used (bootstrap included) when the checkpoint was reached.
+    interactions, candidates: (A, O, S) int32 totals at the end of the stream.
+    selected: (A, O, U, m) int32 ReliefF's features, best first.
+    """
+
+    accuracy: jax.Array
+    reached: jax.Array
+    consumed: jax.Array
+    interactions: jax.Array
+    candidates: jax.Array
+    selected: jax.Array
+
+
+def bytes_per_ordering(data: LearnData, cfg: GridConfig) -> int:
+    """Rough peak device memory of one ordering (bytes)."""
+    (a, n), (n_test, d), m, u = data.y_train.shape, data.X_test.shape, cfg.n_select, len(cfg.bootstrap_sizes)
+    per_action = u * (2 * n * m + n_test * m + n * n) + 2 * (n * m + n_test * m)
+    stream = len(cfg.settings) * (len(cfg.checkpoints) + 8) * n
+    relief_tmp = 2 * u * max(cfg.bootstrap_sizes) * d
+    return 4 * (a * (per_action + stream) + relief_tmp)
+
+
+def memory_budget() -> int:
+    """Bytes a grid may use: 70% of the device's memory where it says, else a quarter of the host RAM."""
+    stats = jax.devices()[0].memory_stats() or {}
+    if "bytes_limit" in stats:
+        return int(0.7 * stats["bytes_limit"])
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 4
+
+
+def run_grid(data: LearnData, cfg: GridConfig, key: jax.Array) -> GridResult:
+    """All cells of the sweep; deterministic for a key (an ordering's results do not depend on chunking)."""
+    cfg.validate(data)
+    if cfg.orderings_per_chunk is None:
+        fit = max(1, memory_budget() // bytes_per_ordering(data, cfg))
+        cfg = dataclasses.replace(cfg, orderings_per_chunk=min(cfg.n_orderings, fit))
+    return _run_grid(data, cfg, key)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _run_grid(data: LearnData, cfg: GridConfig, key: jax.Array) -> GridResult:
+    chunk = cfg.orderings_per_chunk
+    n_chunks = -(-cfg.n_orderings // chunk)
+    keys = jax.random.split(key, n_chunks * chunk).reshape(n_chunks, chunk)
+    out = jax.lax.map(jax.vmap(lambda k: _one_ordering(data, cfg, k)), keys)
+    # (chunks, chunk, A, ...) -> (A, O, ...)
+    return jax.tree.map(lambda x: jnp.moveaxis(x.reshape((-1,) + x.shape[2:])[:cfg.n_orderings], 0, 1), out)
+
+
+def _one_ordering(data: LearnData, cfg: GridConfig, key: jax.Array) -> GridResult:
+    """One ordering; fields as GridResult without the O axis."""
+    n = data.X_train.shape[0]
+    sizes = cfg.bootstrap_sizes
+    nb_max = sizes[-1]
+    u_of = jnp.asarray([sizes.index(s.n_bootstrap) for s in cfg.settings])
+    n_boot = jnp.asarray([s.n_bootstrap for s in cfg.settings])
+    rule = jnp.asarray([learner.RULES[s.rule] for s in cfg.settings])
+    tau = jnp.asarray([s.tau for s in cfg.settings], jnp.float32)
+    rules = frozenset(learner.RULES[s.rule] for s in cfg.settings)
+    k_perm, k_stream = jax.random.split(key)
+    perm = jax.random.permutation(k_perm, n)
+    y_pool = data.y_train[:, perm]                                          # (A, n) in stream order
+    boot_mask = jnp.arange(nb_max)[None] < jnp.asarray(sizes)[:, None]     # (U, nb_max)
+
+    # ReliefF for every (U, A); vmapping y innermost keeps the distances out of the action axis.
+    Xb = data.X_train[perm[:nb_max]]
+    weights = jax.vmap(jax.vmap(lambda y, mask: relief.relieff_weights(Xb, y, mask, cfg.relief_k),
+                                in_axes=(0, None)), in_axes=(None, 0))(y_pool[:, :nb_max], boot_mask)
+    top = relief.top_features(weights, cfg.n_select)                       # (U, A, m)
+
+    def prepare(idx, mask):
+        """Standardised pool (n, m) and test (n_test, m) features and the pool's Gram matrix."""
+        Xp = data.X_train[perm[:, None], idx[None, :]]
+        w = mask / mask.sum()
+        mu = w @ Xp[:nb_max]
+        sd = jnp.sqrt(w @ (Xp[:nb_max] - mu) ** 2)
+        sd = jnp.where(sd > 1e-6, sd, 1.0)
+        Xp = (Xp - mu) / sd
+        return Xp, (data.X_test[:, idx] - mu) / sd, jnp.dot(Xp, Xp.T, precision=jax.lax.Precision.HIGH) + 1.0
+
+    Xp, Xt, K = jax.vmap(jax.vmap(prepare), in_axes=(1, None))(top, boot_mask)
+    # Xp: (A, U, n, m), Xt: (A, U, n_test, m), K: (A, U, n, n)
+    stream_keys = jax.random.split(k_stream, len(cfg.settings))
+
+    def per_action(K, Xp, Xt, y, y_test):
+        boot = jax.vmap(lambda u, nb: learner.bootstrap(learner.Gram(K, u), y, nb, cfg.svm))(
+            jnp.arange(len(sizes)), jnp.asarray(sizes))
+
+        def run(u, nb, r, t, k):
+            start = jax.tree.map(lambda x: x[u], boot)
+            return learner.stream(learner.Gram(K, u), y, start, nb, r, t, k, cfg.checkpoints, cfg.svm,
+                                  n_steps=n - sizes[0], rules=rules)
+
+        res = jax.vmap(run)(u_of, n_boot, rule, tau, stream_keys)
+
+        def score(args):
+            u, snaps = args
+            w, b = learner.primal(snaps, y, Xp[u])
+            f = jnp.dot(Xt[u], w.T, precision=jax.lax.Precision.HIGH) + b   # (n_test, Q)
+            return jnp.mean((f > 0) == (y_test[:, None] == 1), axis=0)
+
+        # One setting at a time: a vmap would copy each setting's (n, m) and (n_test, m) features.
+        acc = jax.lax.map(score, (u_of, res.snapshots))
+        return acc, res.reached, res.consumed, res.interactions, res.candidates
+
+    acc, reached, consumed, inter, cand = jax.vmap(per_action)(K, Xp, Xt, y_pool, data.y_test)
+    return GridResult(acc, reached, consumed, inter, cand, jnp.swapaxes(top, 0, 1))
+
+
+def summary(result: GridResult, cfg: GridConfig) -> dict:
+    """Mean test accuracy over orderings at `report_at` and as a curve, per action and setting; JSON-ready."""
+    q = {c: i for i, c in enumerate(cfg.checkpoints)}
+    acc = np.asarray(result.accuracy)
+    reached = np.asarray(result.reached)
+    consumed = np.asarray(result.consumed)
+    final = np.asarray(result.interactions)
+    cells = []
+    for si, s in enumerate(cfg.settings):
+        for a in range(acc.shape[0]):
+            at = {c: dict(accuracy=float(acc[a, :, si, q[c]].mean()),
+                          accuracy_std=float(acc[a, :, si, q[c]].std()),
+                          reached_fraction=float(reached[a, :, si, q[c]].mean()),
+                          candidates_per_interaction=float((consumed[a, :, si, q[c]] / np.where(
+                              reached[a, :, si, q[c]], max(c, s.n_bootstrap), final[a, :, si])).mean()))
+                  for c in cfg.report_at}
+            cells.append(dict(action=a, rule=s.rule, n_bootstrap=s.n_bootstrap,
+                              tau="inf" if math.isinf(s.tau) else s.tau, at=at,
+                              curve=acc[a, :, si, :].mean(axis=0).round(4).tolist()))
+    return dict(checkpoints=list(cfg.checkpoints), cells=cells)

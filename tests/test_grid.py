@@ -1,0 +1,92 @@
+"""The sweep on a small user dataset: shapes, determinism, chunking, and cells that must agree."""
+import dataclasses
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from curiojax.grid import GridConfig, LearnData, Setting, run_grid, summary
+from curiojax.scene import ConfigError
+
+SETTINGS = (Setting("curious", 20, 0.5), Setting("curious", 40, 0.5), Setting("curious", 40, 0.0),
+            Setting("curious", 40, math.inf), Setting("random", 40, math.inf), Setting("lasvm", 20, math.inf))
+CFG = GridConfig(settings=SETTINGS, n_orderings=3, n_select=30, report_at=(50, 100, 150), curve_every=25,
+                 orderings_per_chunk=2)
+
+
+@pytest.fixture(scope="module")
+def data():
+    rng = np.random.default_rng(0)
+    n, n_test, d = 300, 200, 120
+    X = rng.normal(size=(n + n_test, d)).astype(np.float32)
+    # Two actions, each decided by its own 4 features.
+    y = np.stack([(X[:, 4 * a:4 * a + 4].sum(1) + 0.3 * rng.normal(size=n + n_test) > 0) for a in (0, 1)])
+    return LearnData.create(X[:n], y[:, :n], X[n:], y[:, n:])
+
+
+@pytest.fixture(scope="module")
+def result(data):
+    return run_grid(data, CFG, jax.random.key(7))
+
+
+def test_shapes_and_learning(data, result):
+    q = len(CFG.checkpoints)
+    assert CFG.checkpoints == (25, 50, 75, 100, 125, 150)
+    assert result.accuracy.shape == (2, 3, len(SETTINGS), q)
+    assert result.selected.shape == (2, 3, 2, 30)
+    # ReliefF finds each action's own features; the model learns them (LinearSVC on the same selected
+    # features and 150 samples scores 0.72-0.94 on these orderings).
+    for a in (0, 1):
+        assert set(range(4 * a, 4 * a + 4)) <= set(np.asarray(result.selected[a, :, 1]).ravel().tolist())
+    acc = np.asarray(result.accuracy[:, :, 3])
+    assert acc[..., -1].mean() > 0.7 and acc[..., -1].mean() > acc[..., 0].mean() + 0.05
+
+
+def test_cells_that_must_agree(result):
+    acc = np.asarray(result.accuracy)
+    # tau = inf is random selection in stream order: the same runs.
+    np.testing.assert_array_equal(acc[:, :, 3], acc[:, :, 4])
+    # tau = 0 never interacts after the bootstrap: its curve is the bootstrap model's throughout.
+    assert (np.asarray(result.interactions[:, :, 2]) == 40).all()
+    assert (acc[:, :, 2] == acc[:, :, 2, :1]).all()
+    assert not np.asarray(result.reached[:, :, 2, 1:]).any()
+    # Every rule but tau = 0 uses the whole pool.
+    assert (np.asarray(result.candidates) == 300).all()
+    consumed = np.asarray(result.consumed)
+    assert (consumed[:, :, 3] == np.maximum(np.array(CFG.checkpoints), 40)).all()
+    assert (consumed[:, :, 0] >= np.array(CFG.checkpoints)).all()
+
+
+def test_deterministic_and_independent_of_chunking(data, result):
+    again = run_grid(data, dataclasses.replace(CFG, orderings_per_chunk=3), jax.random.key(7))
+    for a, b in zip(jax.tree.leaves(result), jax.tree.leaves(again)):
+        np.testing.assert_array_equal(a, b)
+    other = run_grid(data, dataclasses.replace(CFG, orderings_per_chunk=3), jax.random.key(8))
+    assert not np.array_equal(other.accuracy, again.accuracy)
+
+
+def test_summary_is_json_ready(result):
+    import json
+    s = summary(result, CFG)
+    cell = s["cells"][0]
+    assert set(cell["at"]) == {50, 100, 150} and len(cell["curve"]) == len(CFG.checkpoints)
+    assert json.loads(json.dumps(s))["cells"][2 * 3]["tau"] == "inf"  # setting 3, action 0
+
+
+@pytest.mark.parametrize("change, field", [
+    (dict(n_select=500), "n_select"),
+    (dict(settings=(Setting("curious", 300, 0.5),)), "settings[0].n_bootstrap"),
+    (dict(settings=(Setting("greedy", 20, 0.5),)), "settings[0].rule"),
+    (dict(settings=(Setting("curious", 20, -1.0),)), "settings[0].tau"),
+    (dict(report_at=()), "report_at"),
+])
+def test_config_errors_name_the_field(data, change, field):
+    with pytest.raises(ConfigError, match=field.replace("[", r"\[").replace("]", r"\]")):
+        run_grid(data, dataclasses.replace(CFG, **change), jax.random.key(0))
+
+
+def test_labels_must_be_binary():
+    X = np.zeros((10, 3), np.float32)
+    with pytest.raises(ConfigError, match="y_train"):
+        LearnData.create(X, np.full(10, 2), X, np.zeros(10))
