@@ -134,7 +134,7 @@ def test_normals_at_a_depth_edge_come_from_the_pixels_surface():
     n, valid = ft.normals(image, CFG)
     col = 180
     r = np.asarray(image)[:, col]
-    edge = int(np.argmax(np.abs(np.diff(r)) > 0.2))  # last row above the jump onto the box
+    edge = int(np.flatnonzero(r > 1.25).max())  # last row on the wall (1.275 m ahead) above the box
     assert np.all(np.asarray(valid)[edge - 2:edge + 5, col])
     above = np.asarray(n)[edge - 2:edge + 1, col]
     below = np.asarray(n)[edge + 2:edge + 5, col]  # edge + 1 mixes both surfaces in the 2 x 2 down-scaling
