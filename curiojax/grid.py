@@ -183,7 +183,8 @@ def run_grid(data: LearnData, cfg: GridConfig, key: jax.Array) -> GridResult:
 def _run_grid(data: LearnData, cfg: GridConfig, key: jax.Array) -> GridResult:
     chunk = cfg.orderings_per_chunk
     n_chunks = -(-cfg.n_orderings // chunk)
-    keys = jax.random.split(key, n_chunks * chunk).reshape(n_chunks, chunk)
+    # fold_in, not split: an ordering's key must not depend on how many orderings are padded in.
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_chunks * chunk)).reshape(n_chunks, chunk)
     out = jax.lax.map(jax.vmap(lambda k: _one_ordering(data, cfg, k)), keys)
     # (chunks, chunk, A, ...) -> (A, O, ...)
     return jax.tree.map(lambda x: jnp.moveaxis(x.reshape((-1,) + x.shape[2:])[:cfg.n_orderings], 0, 1), out)
