@@ -7,7 +7,7 @@ import numpy as np
 
 from curiojax import scene as sc
 from curiojax.mjcf import reference_ranges
-from curiojax.scan import ScannerConfig, grid_world_directions, scan_raw, sensor_origin
+from curiojax.scanner import ScannerConfig, grid_world_directions, scan_raw, sensor_origin
 
 cfg = ScannerConfig(noise=0.0)
 worst, rows = 0.0, []

@@ -1,0 +1,20 @@
+"""curiojax: curiosity-driven learning of traversability (Ugur et al., ICDL 2007), batched in JAX.
+
+The public functional API, one stage per module: scene -> scan -> features -> perceive (batched),
+and the learning core relief -> learner -> grid.
+"""
+from curiojax.featurize import FeatureConfig, features, n_features, normals
+from curiojax.grid import GridConfig, LearnData, Setting, run_grid
+from curiojax.learner import SVMConfig, fit_online
+from curiojax.perception import Observations, PerceptionConfig, make_perceive_batch, perceive
+from curiojax.relief import relieff
+from curiojax.scanner import ScannerConfig, cast_rays, scan, scan_raw
+from curiojax.scene import (ConfigError, RobotConfig, Scene, SceneConfig, load_scene, place_robot, random_pose,
+                            random_scene, save_scene)
+
+__all__ = [
+    "ConfigError", "FeatureConfig", "GridConfig", "LearnData", "Observations", "PerceptionConfig", "RobotConfig",
+    "SVMConfig", "ScannerConfig", "Scene", "SceneConfig", "Setting", "cast_rays", "features", "fit_online",
+    "load_scene", "make_perceive_batch", "n_features", "normals", "perceive", "place_robot", "random_pose",
+    "random_scene", "relieff", "run_grid", "save_scene", "scan", "scan_raw",
+]

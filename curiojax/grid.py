@@ -25,12 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from curiojax import learner, relief
-from curiojax.scene import ConfigError
-
-
-def _check(cond: bool, field: str, allowed: str, value) -> None:
-    if not cond:
-        raise ConfigError(f"{field} must be {allowed} (got {value!r})")
+from curiojax.scene import _check
 
 
 @jax.tree_util.register_dataclass

@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from curiojax import scene as sc
-from curiojax.features import FeatureConfig, features
+from curiojax.featurize import FeatureConfig, features
 from curiojax.io import savez_atomic, write_bytes_atomic
-from curiojax.scan import ScannerConfig, add_noise, downscale, grid_world_directions, scan_raw, sensor_origin
+from curiojax.scanner import ScannerConfig, add_noise, downscale, grid_world_directions, scan_raw, sensor_origin
 
 KIND_COLOURS = ("tab:red", "tab:green", "tab:orange", "tab:blue")
 
@@ -23,7 +23,7 @@ def draw_room(ax, scene: sc.Scene, pose=None, robot: sc.RobotConfig = sc.RobotCo
     import matplotlib.patches as mp
     s = jax.tree.map(np.asarray, scene)
     half = float(s.room_size) / 2
-    ax.add_patch(mp.Rectangle((-half, -half), 2 * half, 2 * half, fill=False, lw=2, color="k"))
+    room_patch = ax.add_patch(mp.Rectangle((-half, -half), 2 * half, 2 * half, fill=False, lw=2, color="k"))
     yaw_f, hx, hy, rho = (np.asarray(a) for a in sc.footprint(scene))
     for i in np.flatnonzero(s.valid):
         colour = KIND_COLOURS[int(s.kind[i])]
@@ -36,7 +36,8 @@ def draw_room(ax, scene: sc.Scene, pose=None, robot: sc.RobotConfig = sc.RobotCo
         ax.add_patch(_rect(pose[:2], robot.length / 2, robot.width / 2, pose[2], "0.3", mp))
         origin = np.asarray(sensor_origin(jnp.asarray(pose), scanner))
         a0 = math.degrees(pose[2]) - scanner.fov_deg / 2
-        ax.add_patch(mp.Wedge(origin[:2], fov_radius, a0, a0 + scanner.fov_deg, color="gold", alpha=0.25))
+        wedge = ax.add_patch(mp.Wedge(origin[:2], fov_radius, a0, a0 + scanner.fov_deg, color="gold", alpha=0.25))
+        wedge.set_clip_path(room_patch)
         ax.arrow(pose[0], pose[1], 0.3 * math.cos(pose[2]), 0.3 * math.sin(pose[2]), width=0.02, color="k")
     handles = [mp.Patch(color=c, label=n) for c, n in zip(KIND_COLOURS, sc.KIND_NAMES)]
     ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.8)

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from curiojax import features as ft
-from curiojax import scan as sn
+from curiojax import featurize as ft
+from curiojax import scanner as sn
 from curiojax import scene as sc
 
 CFG = sn.ScannerConfig(noise=0.0)

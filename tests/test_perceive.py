@@ -6,9 +6,9 @@ import sys
 import jax
 import numpy as np
 
-from curiojax import features as ft
-from curiojax import perceive as pc
-from curiojax import scan as sn
+from curiojax import featurize as ft
+from curiojax import perception as pc
+from curiojax import scanner as sn
 from curiojax import scene as sc
 from curiojax.mjcf import reference_ranges
 

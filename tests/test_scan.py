@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from curiojax import scan as sn
+from curiojax import scanner as sn
 from curiojax import scene as sc
 from curiojax.mjcf import reference_ranges, scene_to_mjcf
 

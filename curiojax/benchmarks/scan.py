@@ -16,7 +16,7 @@ import numpy as np
 from curiojax import scene as sc
 from curiojax.io import write_text_atomic
 from curiojax.mjcf import scene_to_mjcf
-from curiojax.scan import ScannerConfig, grid_world_directions, scan_raw, sensor_origin
+from curiojax.scanner import ScannerConfig, grid_world_directions, scan_raw, sensor_origin
 
 
 def device_info() -> dict:

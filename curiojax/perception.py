@@ -10,8 +10,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from curiojax.features import FeatureConfig, features
-from curiojax.scan import ScannerConfig, add_noise, downscale, scan_raw
+from curiojax.featurize import FeatureConfig, features
+from curiojax.scanner import ScannerConfig, add_noise, downscale, scan_raw
 from curiojax.scene import RobotConfig, Scene, SceneConfig, _check, place_robot, random_scene
 
 

@@ -29,7 +29,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from curiojax.scan import ScannerConfig, directions
+from curiojax.scanner import ScannerConfig, directions
 from curiojax.scene import _check
 
 N_DIST = 3

@@ -36,7 +36,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from curiojax.scene import BOX, SPHERE, ConfigError, Scene, bounding_radius, centre, rotation, _check
+from curiojax.scene import BOX, SPHERE, Scene, _check, bounding_radius, centre, rotation
 
 _BIG = 1e6  # half-width of an unbounded slab (m)
 
@@ -125,12 +125,6 @@ def sensor_origin(pose: jax.Array, config: ScannerConfig) -> jax.Array:
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
     mx, my, mz = config.mount
     return jnp.stack([pose[0] + c * mx - s * my, pose[1] + s * mx + c * my, jnp.asarray(mz, pose.dtype)])
-
-
-def world_directions(pose: jax.Array, dirs: jax.Array) -> jax.Array:
-    """Rotates sensor-frame directions (..., 3) by the robot's yaw into the world frame."""
-    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
-    return jnp.stack([c * dirs[..., 0] - s * dirs[..., 1], s * dirs[..., 0] + c * dirs[..., 1], dirs[..., 2]], -1)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -298,14 +292,10 @@ def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfi
     # candidate axis. Built by broadcasting so XLA fuses them into the intersection kernel.
     el_t = el.reshape(tr, 1, t, 1, 1)
     az_t = az.reshape(1, tc, 1, t, 1) + pose[2]
-    d_tiles = _grid_dirs(el_t, az_t)
-    d = (d_tiles[..., 0], d_tiles[..., 1], d_tiles[..., 2])
+    d_tiles = _grid_dirs(el_t, az_t)                                                # (Tr, Tc, t, t, 1, 3)
     take = lambda a: a[idx][:, :, None, None]                                       # (Tr, Tc, 1, 1, K, ...)
-    rot, half, quad = take(prims.rot), take(prims.half), take(prims.quad)
-    o_loc = jnp.sum(rot * (origin - take(prims.centre))[..., :, None], axis=-2)
-    d_loc = jnp.stack([rot[..., 0, i] * d[0] + rot[..., 1, i] * d[1] + rot[..., 2, i] * d[2]
-                       for i in range(3)], -1)
-    t_obj = convex_hit(o_loc, d_loc, half, quad, take(prims.r2))
+    o_loc, d_loc = _local(take(prims.rot), take(prims.centre), origin, d_tiles)
+    t_obj = convex_hit(o_loc, d_loc, take(prims.half), take(prims.quad), take(prims.r2))
     t_obj = jnp.where(jnp.isfinite(cand_near)[:, :, None, None], t_obj, jnp.inf).min(axis=-1)
     t_env = environment_hit(origin, d_tiles[..., 0, :], scene.room_size, scene.wall_height)
     hit = jnp.minimum(t_env, t_obj)                                                 # (Tr, Tc, t, t)
