@@ -24,8 +24,9 @@ so one branch-free formula handles every kind and orientation.
 Culling (exact): rays are grouped in tiles of `tile` x `tile` rays. Each object's bounding sphere
 subtends an angular box as seen from the scanner; for each tile the `candidates` nearest objects
 whose angular box meets the tile are tested. A ray is certified when its hit is nearer than the
-nearest object left out of its tile (`near_dist` of candidate K+1); the few uncertified rays (up to
-`fallback_rays` per scan) are cast again against every object. `ScanInfo.inexact_rays` counts rays
+nearest object left out of its tile (`near_dist` of candidate K+1); the tiles holding the few
+uncertified rays (as many tiles as `fallback_rays` rays fill, those with most uncertified rays first)
+are cast again against every object. `ScanInfo.inexact_rays` counts rays
 beyond that budget, which is 0 unless the budget is set too small.
 """
 from __future__ import annotations
@@ -56,7 +57,7 @@ class ScannerConfig:
     downscale: int = 2
     tile: int = 16
     candidates: int = 8
-    fallback_rays: int = 2048
+    fallback_rays: int = 4096
 
     def __post_init__(self):
         for name in ("width", "height"):
@@ -300,21 +301,29 @@ def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfi
     t_env = environment_hit(origin, d_tiles[..., 0, :], scene.room_size, scene.wall_height)
     hit = jnp.minimum(t_env, t_obj)                                                 # (Tr, Tc, t, t)
     uncertified = ~(hit <= cert[:, :, None, None])
-    hit = hit.transpose(0, 2, 1, 3).reshape(rows, cols)
-    uncertified = uncertified.transpose(0, 2, 1, 3).reshape(rows, cols)
 
-    n_unc = jnp.sum(uncertified)
-    budget = min(config.fallback_rays, rows * cols)
+    # Fallback, tile by tile: a top_k over tile flags and a gather/scatter of whole tiles stay cheap on
+    # a GPU, where compacting single rays out of the image (a cumsum over every ray) cost 8x the scan.
+    n_tiles = tr * tc
+    budget = min(-(-config.fallback_rays // (t * t)), n_tiles)
+    bad_rays = jnp.sum(uncertified, axis=(2, 3)).reshape(n_tiles)
+    hit = hit.reshape(n_tiles, t, t)
+    n_unc = jnp.sum(bad_rays)
     if budget > 0:
-        flat = jnp.flatnonzero(uncertified.ravel(), size=budget, fill_value=0)
-        redo = jnp.arange(budget) < n_unc
-        d_flat = grid_world_directions(pose, rows, cols, config).reshape(-1, 3)[flat]
-        fixed = jnp.minimum(environment_hit(origin, d_flat, scene.room_size, scene.wall_height),
-                            cast_dense(prims, origin, d_flat))
-        hit_flat = hit.ravel()
-        hit = hit_flat.at[flat].set(jnp.where(redo, fixed, hit_flat[flat])).reshape(rows, cols)
+        _, redo = jax.lax.top_k(bad_rays, budget)
+        rows_of, cols_of = jnp.divmod(redo, tc)
+        el_r = el.reshape(tr, t)[rows_of][:, :, None]                               # (B, t, 1)
+        az_r = az.reshape(tc, t)[cols_of][:, None, :] + pose[2]                     # (B, 1, t)
+        d_redo = _grid_dirs(el_r, az_r).reshape(-1, 3)
+        exact = jnp.minimum(environment_hit(origin, d_redo, scene.room_size, scene.wall_height),
+                            cast_dense(prims, origin, d_redo)).reshape(budget, t, t)
+        hit = hit.at[redo].set(jnp.where((bad_rays[redo] > 0)[:, None, None], exact, hit[redo]))
+        n_left = n_unc - jnp.sum(bad_rays[redo])
+    else:
+        n_left = n_unc
+    hit = hit.reshape(tr, tc, t, t).transpose(0, 2, 1, 3).reshape(rows, cols)
     ranges = jnp.minimum(hit, config.max_range)
-    info = ScanInfo(uncertified_rays=n_unc, inexact_rays=jnp.maximum(n_unc - budget, 0))
+    info = ScanInfo(uncertified_rays=n_unc, inexact_rays=n_left)
     return ranges, info
 
 

@@ -201,7 +201,8 @@ def test_too_few_candidates_are_repaired_by_the_fallback():
     np.testing.assert_allclose(np.asarray(ranges), reference_ranges(scene, origin, dirs, cfg.max_range), atol=TOL)
     starved = scan_raw(scene, pose, sn.ScannerConfig(noise=0.0, width=96, height=96, tile=8, candidates=1,
                                                          fallback_rays=10))[1]
-    assert int(starved.inexact_rays) == int(starved.uncertified_rays) - 10
+    # A budget of 10 rays still redoes one whole tile (64 rays), the one with most uncertified rays.
+    assert 0 < int(starved.inexact_rays) <= int(starved.uncertified_rays) - 10
 
 
 def test_noise_statistics_and_no_hit_rays():
