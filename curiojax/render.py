@@ -100,9 +100,7 @@ def scan_command(args) -> int:
     if args.scene:
         if args.pose is None:
             raise sc.ConfigError("--pose X Y YAW must be given with --scene")
-        scene = sc.load_scene(args.scene, n_slots=None)
-        if scene.n_slots == 0:
-            scene = sc.scene_from_dict({"room": {"size": float(scene.room_size)}, "objects": []}, n_slots=1)
+        scene = sc.load_scene(args.scene)
         pose = jnp.asarray(args.pose, jnp.float32)
         if not bool(sc.footprint_clear(scene, pose, dataclasses.replace(sc.RobotConfig(), clearance=0.0))):
             print("curiojax scan: warning: the robot's footprint at this pose overlaps an object or a wall")

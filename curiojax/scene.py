@@ -278,15 +278,17 @@ _JSON_KINDS = {"box": BOX, "sphere": SPHERE, "cylinder": CYLINDER}
 
 
 def scene_from_dict(data: dict, n_slots: int | None = None, wall_height: float = 1.0) -> Scene:
-    """Builds a Scene from the JSON scene format (see README). `n_slots` pads to a fixed size."""
+    """Builds a Scene from the JSON scene format (see README). `n_slots` pads to a fixed size (default:
+    the number of objects, at least 1)."""
     try:
         room = float(data["room"]["size"])
         objects = list(data.get("objects", []))
     except (KeyError, TypeError, ValueError) as e:
         raise ConfigError(f"scene must have room.size (a number, m) and an objects list ({e})") from None
     _check(room > 0, "room.size", "a positive number of metres", room)
-    n = len(objects) if n_slots is None else n_slots
-    _check(n >= len(objects), "n_slots", f"at least the {len(objects)} objects of the scene", n)
+    # At least one (empty) slot: an empty room keeps the object arrays' shapes non-degenerate.
+    n = max(len(objects), 1) if n_slots is None else n_slots
+    _check(n >= max(len(objects), 1), "n_slots", f"at least max(1, {len(objects)}), the objects of the scene", n)
     kind = np.zeros(n, np.int32)
     size = np.full((n, 3), 0.1, np.float32)
     xy = np.zeros((n, 2), np.float32)

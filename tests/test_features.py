@@ -31,7 +31,7 @@ def unit(e_deg, a_deg):
 
 
 def features_of(objects, room, pose=(0.0, 0.0, 0.0)):
-    scene = sc.scene_from_dict({"room": {"size": room}, "objects": objects}, n_slots=max(1, len(objects)))
+    scene = sc.scene_from_dict({"room": {"size": room}, "objects": objects})
     image = jax.jit(sn.scan, static_argnums=3)(scene, jnp.asarray(pose, jnp.float32), jax.random.PRNGKey(0), CFG)
     return np.asarray(jax.jit(ft.features, static_argnums=(1, 2))(image, CFG, ft.FeatureConfig())).reshape(30, 30, 39)
 

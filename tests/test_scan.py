@@ -77,7 +77,7 @@ def test_random_rooms_match_mj_ray_on_every_ray(seed):
 
 
 def hand_scene(objects, room=3.0):
-    return sc.scene_from_dict({"room": {"size": room}, "objects": objects}, n_slots=max(len(objects), 1))
+    return sc.scene_from_dict({"room": {"size": room}, "objects": objects})
 
 
 EDGE_CASES = {
