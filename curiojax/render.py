@@ -64,8 +64,11 @@ def scan_figure(scene: sc.Scene, pose, image: np.ndarray, feats: np.ndarray, cha
     draw_room(axes[0], scene, pose, scanner=scanner)
     axes[0].set_title("room from above")
     extent = (scanner.fov_deg / 2, -scanner.fov_deg / 2, scanner.el_min_deg, scanner.el_max_deg)
-    im = axes[1].imshow(image, cmap="viridis", extent=extent, aspect="auto")
-    axes[1].set_title(f"range image {image.shape[0]}x{image.shape[1]} (m)")
+    # Scale colours to the hits: the few no-hit rays at max_range would otherwise wash out the image.
+    hits = image[image < scanner.max_range - 1e-3]
+    vmax = float(np.percentile(hits, 99.5)) if hits.size else scanner.max_range
+    im = axes[1].imshow(image, cmap="viridis", extent=extent, aspect="auto", vmax=vmax)
+    axes[1].set_title(f"range image {image.shape[0]}x{image.shape[1]} (m; no hit = {scanner.max_range:g} m)")
     axes[1].set_xlabel("azimuth (deg, left +)")
     axes[1].set_ylabel("elevation (deg)")
     fig.colorbar(im, ax=axes[1])
