@@ -151,10 +151,11 @@ class GridResult:
 def bytes_per_ordering(data: LearnData, cfg: GridConfig) -> int:
     """Rough peak device memory of one ordering (bytes)."""
     (a, n), (n_test, d), m, u = data.y_train.shape, data.X_test.shape, cfg.n_select, len(cfg.bootstrap_sizes)
-    per_action = u * (2 * n * m + n_test * m + n * n) + 2 * (n * m + n_test * m)
-    stream = len(cfg.settings) * (len(cfg.checkpoints) + 8) * n
+    kept = a * u * (n * m + n_test * m + n * n)                  # features and kernel of every (action, U)
+    prepare_tmp = n * d + 2 * (n * m + n_test * m)              # the ordering's pool, one pair in flight
+    stream = a * len(cfg.settings) * (len(cfg.checkpoints) + 8 + 2 * (1 + cfg.svm.reprocess)) * n
     relief_tmp = 2 * u * max(cfg.bootstrap_sizes) * d
-    return 4 * (a * (per_action + stream) + relief_tmp)
+    return 4 * (kept + prepare_tmp + stream + relief_tmp)
 
 
 def memory_budget() -> int:
@@ -174,53 +175,83 @@ def run_grid(data: LearnData, cfg: GridConfig, key: jax.Array) -> GridResult:
     return _run_grid(data, cfg, key)
 
 
+def distinct_cells(settings: tuple[Setting, ...]) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """The settings that need a run of their own, and the run of each setting.
+
+    Settings with equal (rule, n_bootstrap, tau) give equal results (the stream key only matters to
+    "lasvm", whose settings all keep their own run), so each is run once: e.g. the paper's tau = 0.5,
+    n_bootstrap = 50 cell, in both Fig. 5 and Fig. 6. Returns (first setting index of each run,
+    run index of each setting)."""
+    first, run_of, seen = [], [], {}
+    for i, st in enumerate(settings):
+        key = (st.rule, st.n_bootstrap, float(st.tau)) if st.rule != "lasvm" else i
+        if key not in seen:
+            seen[key] = len(first)
+            first.append(i)
+        run_of.append(seen[key])
+    return tuple(first), tuple(run_of)
+
+
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def _run_grid(data: LearnData, cfg: GridConfig, key: jax.Array) -> GridResult:
     chunk = cfg.orderings_per_chunk
     n_chunks = -(-cfg.n_orderings // chunk)
     # fold_in, not split: an ordering's key must not depend on how many orderings are padded in.
     keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_chunks * chunk)).reshape(n_chunks, chunk)
-    out = jax.lax.map(jax.vmap(lambda k: _one_ordering(data, cfg, k)), keys)
+    XT_test = data.X_test.T  # (d, n_test): a feature subset is then whole rows, copied, not single elements
+    out = jax.lax.map(jax.vmap(lambda k: _one_ordering(data, XT_test, cfg, k)), keys)
     # (chunks, chunk, A, ...) -> (A, O, ...)
     return jax.tree.map(lambda x: jnp.moveaxis(x.reshape((-1,) + x.shape[2:])[:cfg.n_orderings], 0, 1), out)
 
 
-def _one_ordering(data: LearnData, cfg: GridConfig, key: jax.Array) -> GridResult:
-    """One ordering; fields as GridResult without the O axis."""
+def _one_ordering(data: LearnData, XT_test: jax.Array, cfg: GridConfig, key: jax.Array) -> GridResult:
+    """One ordering; fields as GridResult without the O axis. XT_test: (d, n_test) the test features."""
     n = data.X_train.shape[0]
+    n_actions = data.y_train.shape[0]
     sizes = cfg.bootstrap_sizes
     nb_max = sizes[-1]
-    u_of = jnp.asarray([sizes.index(s.n_bootstrap) for s in cfg.settings])
-    n_boot = jnp.asarray([s.n_bootstrap for s in cfg.settings])
-    rule = jnp.asarray([learner.RULES[s.rule] for s in cfg.settings])
-    tau = jnp.asarray([s.tau for s in cfg.settings], jnp.float32)
-    rules = frozenset(learner.RULES[s.rule] for s in cfg.settings)
+    first, run_of = distinct_cells(cfg.settings)
+    runs = [cfg.settings[i] for i in first]
+    u_of = [sizes.index(s.n_bootstrap) for s in runs]
+    n_boot = jnp.asarray([s.n_bootstrap for s in runs])
+    rule = jnp.asarray([learner.RULES[s.rule] for s in runs])
+    tau = jnp.asarray([s.tau for s in runs], jnp.float32)
+    rules = frozenset(learner.RULES[s.rule] for s in runs)
     k_perm, k_stream = jax.random.split(key)
     perm = jax.random.permutation(k_perm, n)
     y_pool = data.y_train[:, perm]                                          # (A, n) in stream order
     boot_mask = jnp.arange(nb_max)[None] < jnp.asarray(sizes)[:, None]     # (U, nb_max)
 
-    # ReliefF for every (U, A); vmapping y innermost keeps the distances out of the action axis.
+    # ReliefF for every (U, A): each bootstrap set at its own size (not padded to the largest: the cost
+    # goes as n_bootstrap^2), vmapping y so that the distances stay out of the action axis.
     Xb = data.X_train[perm[:nb_max]]
-    weights = jax.vmap(jax.vmap(lambda y, mask: relief.relieff_weights(Xb, y, mask, cfg.relief_k),
-                                in_axes=(0, None)), in_axes=(None, 0))(y_pool[:, :nb_max], boot_mask)
-    top = relief.top_features(weights, cfg.n_select)                       # (U, A, m)
+    top = jnp.stack([relief.top_features(jax.vmap(lambda y: relief.relieff_weights(Xb[:nb], y, None, cfg.relief_k))(
+        y_pool[:, :nb]), cfg.n_select) for nb in sizes])                  # (U, A, m)
 
-    def prepare(idx, mask):
-        """Standardised pool (n, m) and test (n_test, m) features and the pool's Gram matrix."""
-        Xp = data.X_train[perm[:, None], idx[None, :]]
+    # Features as rows (d, n): a selection is whole rows, and the Gram a contraction over rows.
+    XT_pool = data.X_train[perm].T
+
+    def prepare(args):
+        """Standardised pool (m, n) and test (m, n_test) features of one (action, U) and the Gram (n, n)."""
+        idx, mask = args
+        Zp = XT_pool[idx]
         w = mask / mask.sum()
-        mu = w @ Xp[:nb_max]
-        sd = jnp.sqrt(w @ (Xp[:nb_max] - mu) ** 2)
-        sd = jnp.where(sd > 1e-6, sd, 1.0)
-        Xp = (Xp - mu) / sd
-        return Xp, (data.X_test[:, idx] - mu) / sd, jnp.dot(Xp, Xp.T, precision=jax.lax.Precision.HIGH) + 1.0
+        mu = Zp[:, :nb_max] @ w
+        sd = jnp.sqrt(((Zp[:, :nb_max] - mu[:, None]) ** 2) @ w)
+        sd = jnp.where(sd > 1e-6, sd, 1.0)[:, None]
+        Zp = (Zp - mu[:, None]) / sd
+        K = jax.lax.dot_general(Zp, Zp, (((0,), (0,)), ((), ())), precision=jax.lax.Precision.HIGH) + 1.0
+        return Zp, (XT_test[idx] - mu[:, None]) / sd, K
 
-    Xp, Xt, K = jax.vmap(jax.vmap(prepare), in_axes=(1, None))(top, boot_mask)
-    # Xp: (A, U, n, m), Xt: (A, U, n_test, m), K: (A, U, n, n)
-    stream_keys = jax.random.split(k_stream, len(cfg.settings))
+    # One pair at a time, not vmapped: XLA CPU runs a batched dot at ~40% of an unbatched one's speed.
+    pairs = (jnp.swapaxes(top, 0, 1).reshape(-1, cfg.n_select),
+             jnp.broadcast_to(boot_mask, (n_actions,) + boot_mask.shape).reshape(-1, nb_max))
+    Zp, Zt, K = jax.tree.map(lambda x: x.reshape((n_actions, len(sizes)) + x.shape[1:]),
+                             jax.lax.map(prepare, pairs))
+    # Zp: (A, U, m, n), Zt: (A, U, m, n_test), K: (A, U, n, n)
+    stream_keys = jax.random.split(k_stream, len(cfg.settings))[jnp.asarray(first)]
 
-    def per_action(K, Xp, Xt, y, y_test):
+    def per_action(K, y):
         boot = jax.vmap(lambda u, nb: learner.bootstrap(learner.Gram(K, u), y, nb, cfg.svm))(
             jnp.arange(len(sizes)), jnp.asarray(sizes))
 
@@ -229,20 +260,32 @@ def _one_ordering(data: LearnData, cfg: GridConfig, key: jax.Array) -> GridResul
             return learner.stream(learner.Gram(K, u), y, start, nb, r, t, k, cfg.checkpoints, cfg.svm,
                                   n_steps=n - sizes[0], rules=rules)
 
-        res = jax.vmap(run)(u_of, n_boot, rule, tau, stream_keys)
+        return jax.vmap(run)(jnp.asarray(u_of), n_boot, rule, tau, stream_keys)
+
+    res = jax.vmap(per_action)(K, y_pool)
+
+    # Scoring: the snapshots of all runs sharing a U in one product per action, over its features.
+    n_q = len(cfg.checkpoints)
+    acc = [None] * len(runs)
+    for u in range(len(sizes)):
+        ci = [c for c in range(len(runs)) if u_of[c] == u]
+        if not ci:
+            continue
 
         def score(args):
-            u, snaps = args
-            w, b = learner.primal(snaps, y, Xp[u])
-            f = jnp.dot(Xt[u], w.T, precision=jax.lax.Precision.HIGH) + b   # (n_test, Q)
-            return jnp.mean((f > 0) == (y_test[:, None] == 1), axis=0)
+            Zp, Zt, y, y_test, snaps = args
+            w, b = learner.primal(snaps, y, Zp.T)
+            f = jnp.dot(w, Zt, precision=jax.lax.Precision.HIGH) + b[:, None]   # (runs * Q, n_test)
+            return jnp.mean((f > 0) == (y_test[None] == 1), axis=1)
 
-        # One setting at a time: a vmap would copy each setting's (n, m) and (n_test, m) features.
-        acc = jax.lax.map(score, (u_of, res.snapshots))
-        return acc, res.reached, res.consumed, res.interactions, res.candidates
-
-    acc, reached, consumed, inter, cand = jax.vmap(per_action)(K, Xp, Xt, y_pool, data.y_test)
-    return GridResult(acc, reached, consumed, inter, cand, jnp.swapaxes(top, 0, 1))
+        snaps = res.snapshots[:, jnp.asarray(ci)].reshape(n_actions, len(ci) * n_q, n)
+        a_u = jax.lax.map(score, (Zp[:, u], Zt[:, u], y_pool, data.y_test, snaps)).reshape(n_actions, len(ci), n_q)
+        for j, c in enumerate(ci):
+            acc[c] = a_u[:, j]
+    acc = jnp.stack(acc, axis=1)                                            # (A, runs, Q)
+    per_setting = jnp.asarray(run_of)
+    out = (acc, res.reached, res.consumed, res.interactions, res.candidates)
+    return GridResult(*(x[:, per_setting] for x in out), jnp.swapaxes(top, 0, 1))
 
 
 def summary(result: GridResult, cfg: GridConfig) -> dict:

@@ -39,7 +39,6 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 CURIOUS, RANDOM, LASVM = 0, 1, 2
 RULES = {"curious": CURIOUS, "random": RANDOM, "lasvm": LASVM}
@@ -117,12 +116,13 @@ class StreamResult:
 
 
 def _coordinate_step(gram: Gram, diag: jax.Array, s: jax.Array, C: float, state: SVMState,
-                     i: jax.Array, on: jax.Array) -> SVMState:
+                     i: jax.Array, on: jax.Array) -> tuple[SVMState, jax.Array]:
+    """The state after the step on sample i (no change where `on` is False), and alpha_i's change."""
     a = state.alpha[i]
     new = jnp.clip(a - (s[i] * state.F[i] - 1.0) / diag[i], 0.0, C)
     delta = jnp.where(on, new - a, 0.0)
     return dataclasses.replace(state, alpha=state.alpha.at[i].add(delta),
-                               F=state.F + (delta * s[i]) * gram.row(i))
+                               F=state.F + (delta * s[i]) * gram.row(i)), delta
 
 
 def _projected_gradient(state: SVMState, s: jax.Array, C: float) -> jax.Array:
@@ -131,9 +131,24 @@ def _projected_gradient(state: SVMState, s: jax.Array, C: float) -> jax.Array:
     return jnp.where(state.seen, pg, 0.0)
 
 
+def _argmax(x: jax.Array, block: int = 128) -> jax.Array:
+    """jnp.argmax (first maximum) of a NaN-free (n,) vector, as a max over blocks then an argmax in the
+    winning block: XLA CPU's argmax is a scalar (value, index) loop, a plain max vectorises, so under
+    the stream's vmap this is ~3x faster there."""
+    n = x.shape[0]
+    if n <= block:
+        return jnp.argmax(x)
+    nb = -(-n // block)
+    xb = jnp.pad(x, (0, nb * block - n), constant_values=-jnp.inf).reshape(nb, block)
+    j = jnp.argmax(jnp.max(xb, axis=1))
+    return j * block + jnp.argmax(xb[j])
+
+
 def _greedy_step(gram, diag, s, C, state, on):
     pg = _projected_gradient(state, s, C)
-    return _coordinate_step(gram, diag, s, C, state, jnp.argmax(pg * pg / diag), on)
+    i = _argmax(pg * pg / diag)
+    state, delta = _coordinate_step(gram, diag, s, C, state, i, on)
+    return state, i, delta
 
 
 def bootstrap(gram: Gram, y: jax.Array, n_bootstrap: jax.Array, cfg: SVMConfig) -> SVMState:
@@ -149,7 +164,7 @@ def bootstrap(gram: Gram, y: jax.Array, n_bootstrap: jax.Array, cfg: SVMConfig) 
 
     def body(carry):
         state, step = carry
-        return _greedy_step(gram, diag, s, cfg.C, state, jnp.bool_(True)), step + 1
+        return _greedy_step(gram, diag, s, cfg.C, state, jnp.bool_(True))[0], step + 1
 
     return jax.lax.while_loop(violated, body, (state, jnp.int32(0)))[0]
 
@@ -168,22 +183,14 @@ def stream(gram: Gram, y: jax.Array, boot: SVMState, n_bootstrap: jax.Array, rul
     n = s.shape[0]
     n_steps = n - int(n_bootstrap) if n_steps is None else n_steps
     diag = gram.diag()
-    ckpt = np.asarray(checkpoints, np.int32)
-    n_ckpt = len(ckpt)
-    # slot[c] = index of checkpoint c, or the scratch row n_ckpt for counts that are not checkpoints.
-    slot = np.full(int(ckpt.max()) + 2, n_ckpt, np.int32)
-    slot[ckpt] = np.arange(n_ckpt)
-    slot = jnp.asarray(slot)
-    pos = jnp.arange(n)
-    at_boot = jnp.asarray(ckpt) <= n_bootstrap
-    snaps = jnp.where(at_boot[:, None], boot.alpha[None], 0.0)
-    snaps = jnp.concatenate([snaps, jnp.zeros((1, n), jnp.float32)])
-    consumed_at = jnp.concatenate([jnp.where(at_boot, n_bootstrap, 0), jnp.zeros(1, jnp.int32)]).astype(jnp.int32)
-    used = pos < n_bootstrap
-    count = jnp.asarray(n_bootstrap, jnp.int32)
+    ckpt = jnp.asarray(checkpoints, jnp.int32)
+    used = jnp.arange(n) < n_bootstrap
+    nb = jnp.asarray(n_bootstrap, jnp.int32)
 
+    # The loop logs each step's coordinate changes instead of copying alpha (n,) into a checkpoint row
+    # per step: under vmap that copy is a scatter costing ~O(n) per cell and step; the log costs O(1).
     def step(carry, t):
-        state, used, count, snaps, consumed_at = carry
+        state, used, count, n_used = carry
         p = n_bootstrap + t
         valid = p < n
         p = jnp.minimum(p, n - 1)
@@ -194,23 +201,34 @@ def stream(gram: Gram, y: jax.Array, boot: SVMState, n_bootstrap: jax.Array, rul
         interact = valid & ((rule != CURIOUS) | (jnp.abs(state.F[p]) < tau))
         used = used.at[p].set(used[p] | valid)
         state = dataclasses.replace(state, seen=state.seen.at[p].set(state.seen[p] | interact))
-        state = _coordinate_step(gram, diag, s, cfg.C, state, p, interact)
+        state, delta = _coordinate_step(gram, diag, s, cfg.C, state, p, interact)
+        changed, deltas = [p], [delta]
         for _ in range(cfg.reprocess):
-            state = _greedy_step(gram, diag, s, cfg.C, state, interact)
-        count = count + interact
-        row = jnp.where(interact, slot[jnp.minimum(count, slot.shape[0] - 1)], n_ckpt)
-        snaps = snaps.at[row].set(state.alpha)
-        consumed_at = consumed_at.at[row].set(jnp.sum(used, dtype=jnp.int32))
-        return (state, used, count, snaps, consumed_at), None
+            state, i, delta = _greedy_step(gram, diag, s, cfg.C, state, interact)
+            changed.append(i)
+            deltas.append(delta)
+        # Every valid step consumes one unused candidate (stream order, or a draw from the free ones).
+        count, n_used = count + interact, n_used + valid
+        return (state, used, count, n_used), (jnp.stack(changed), jnp.stack(deltas), count, n_used)
 
-    init = (boot, used, count, snaps, consumed_at)
-    (state, used, count, snaps, consumed_at), _ = jax.lax.scan(step, init, jnp.arange(n_steps))
-    reached = jnp.asarray(ckpt) <= count
-    n_used = jnp.sum(used, dtype=jnp.int32)
+    init = (boot, used, nb, nb)
+    (state, used, count, n_used), (changed, deltas, count_at, used_at) = jax.lax.scan(
+        step, init, jnp.arange(n_steps))
+    # Checkpoint q is reached at the first step whose count is ckpt[q] (counts rise by at most 1 a step);
+    # at or below n_bootstrap it is the bootstrap model (before step 0). Its snapshot is the bootstrap
+    # alpha plus every change up to that step: deltas go to the first checkpoint at or after their step
+    # (Q: none), then a cumulative sum over checkpoints.
+    reached = ckpt <= count
+    at_step = jnp.where(ckpt <= nb, -1, jnp.searchsorted(count_at, ckpt))
+    first_q = jnp.searchsorted(at_step, jnp.arange(n_steps))                # (n_steps,) in 0..Q
+    n_ckpt = ckpt.shape[0]
+    inc = jnp.zeros((n_ckpt + 1, n), jnp.float32).at[first_q[:, None], changed].add(deltas)
+    snaps = boot.alpha[None] + jnp.cumsum(inc[:n_ckpt], axis=0)
+    consumed = jnp.where(ckpt <= nb, nb, used_at[jnp.clip(at_step, 0, n_steps - 1)])
     return StreamResult(
-        snapshots=jnp.where(reached[:, None], snaps[:n_ckpt], state.alpha[None]),
+        snapshots=jnp.where(reached[:, None], snaps, state.alpha[None]),
         reached=reached,
-        consumed=jnp.where(reached, consumed_at[:n_ckpt], n_used),
+        consumed=jnp.where(reached, consumed, n_used),
         interactions=count,
         candidates=n_used,
         final=state,

@@ -23,6 +23,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+# Elements of one block of sample-to-set differences (float32: 64 MB).
+_BLOCK_ELEMENTS = 1 << 24
+
 
 def relieff_weights(X: jax.Array, y: jax.Array, mask: jax.Array | None = None, k: int = 10) -> jax.Array:
     """ReliefF weight of every feature.
@@ -43,18 +46,27 @@ def relieff_weights(X: jax.Array, y: jax.Array, mask: jax.Array | None = None, k
     inv_span = jnp.where(span > 0, 1.0 / jnp.where(span > 0, span, 1.0), 0.0)
     Xs = jnp.where(mask[:, None], (X - jnp.where(jnp.isfinite(lo), lo, 0.0)) * inv_span, 0.0)
     n_valid = jnp.maximum(jnp.sum(mask), 1)
+    # Samples go in blocks of B: the (B, n, d) differences stay under ~64 MB and the weight update is
+    # one (B n)-deep contraction, a matmul (with the action axis when y is vmapped), not B matvecs.
+    block = max(1, min(n, _BLOCK_ELEMENTS // (n * X.shape[1])))
+    n_blocks = -(-n // block)
+    rows = jnp.arange(n_blocks * block).reshape(n_blocks, block)
     idx = jnp.arange(n)
 
-    def per_sample(w, i):
-        diff = jnp.abs(Xs[i] - Xs)                      # (n, d); independent of y, so shared under vmap over y
-        dist = diff.sum(axis=1)
-        other = mask & (idx != i)
-        coef = (_neighbour_coef(dist, other & (y == y[i]), k, -1.0)
-                + _neighbour_coef(dist, other & (y != y[i]), k, 1.0))
-        coef = jnp.where(mask[i], coef, 0.0)
-        return w + jnp.dot(coef, diff, precision=jax.lax.Precision.HIGHEST), None
+    def coef_of(i, dist):
+        """(n,) signed neighbour weights of sample i; 0 for a padded block row or a masked sample."""
+        ic = jnp.minimum(i, n - 1)
+        other = mask & (idx != ic)
+        coef = (_neighbour_coef(dist, other & (y == y[ic]), k, -1.0)
+                + _neighbour_coef(dist, other & (y != y[ic]), k, 1.0))
+        return jnp.where((i < n) & mask[ic], coef, 0.0)
 
-    w, _ = jax.lax.scan(per_sample, jnp.zeros(X.shape[1], jnp.float32), idx)
+    def per_block(w, rows):
+        diff = jnp.abs(Xs[jnp.minimum(rows, n - 1)][:, None, :] - Xs[None])   # (B, n, d); independent of y
+        coef = jax.vmap(coef_of)(rows, diff.sum(axis=2))                         # (B, n)
+        return w + jnp.tensordot(coef, diff, 2, precision=jax.lax.Precision.HIGHEST), None
+
+    w, _ = jax.lax.scan(per_block, jnp.zeros(X.shape[1], jnp.float32), rows)
     return w / n_valid
 
 
