@@ -8,12 +8,17 @@ import sys
 
 from curiojax.scene import ConfigError
 
-BENCHMARKS = ("scan", "learn")
+BENCHMARKS = ("scan", "learn", "physics")
 
 
 def _scan(args: argparse.Namespace) -> int:
     from curiojax import render
     return render.scan_command(args)
+
+
+def _label(args: argparse.Namespace) -> int:
+    from curiojax import physics
+    return physics.label_command(args)
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -36,6 +41,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="PNG picture to write")
     p.add_argument("--save", help="npz file for the raw ranges, ray origins and directions")
     p.set_defaults(func=_scan)
+
+    p = sub.add_parser("label", help="traversability labels of the seven actions, simulated with MJX")
+    p.add_argument("--scene", help="JSON scene file (see README); prints the labels as JSON on stdout")
+    p.add_argument("--pose", type=float, nargs=3, metavar=("X", "Y", "YAW"), help="robot pose: m, m, rad")
+    p.add_argument("--seed", type=int, default=0, help="random room and pose (ignored with --scene)")
+    p.add_argument("--k", type=int, default=8, help="objects simulated per action (nearest the path)")
+    p.add_argument("--out", help="PNG picture of the seven simulated paths")
+    p.set_defaults(func=_label)
 
     p = sub.add_parser("bench", help="benchmarks; JSON goes under results/bench/")
     p.add_argument("name", choices=BENCHMARKS)

@@ -1,0 +1,115 @@
+"""`curiojax bench physics`: episodes/s and env-steps/s of the MJX labeller (`make_simulator`, K objects,
+one (room, pose, action) per episode) at several batch sizes, the compile time, where a step's time goes
+(collision alone against the whole step), and the label statistics of the batch: traversable rate per
+action, per kind of the object the robot touched first, and the share of flagged episodes.
+Writes results/bench/physics-<device>.json."""
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from curiojax import physics as ph
+from curiojax import scene as sc
+from curiojax.benchmarks.scan import device_info
+from curiojax.io import write_text_atomic
+
+
+def episodes(n: int, config: ph.PhysicsConfig, seed: int = 0) -> ph.Episode:
+    """n episodes: random 100-object 3 x 3 m rooms and poses, actions cycling through config.angles_deg."""
+    rooms = -(-n // len(config.angles_deg))
+    keys = jax.random.split(jax.random.PRNGKey(seed), rooms)
+    scenes = jax.jit(jax.vmap(sc.random_scene))(keys)
+    poses, scenes = jax.jit(jax.vmap(sc.place_robot))(jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), scenes)
+    angles = jnp.deg2rad(jnp.asarray(config.angles_deg, jnp.float32))
+    per_room = jax.vmap(make_room_episodes(config), in_axes=(0, 0, None))
+    eps = jax.jit(per_room)(scenes, poses, angles)
+    return jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:n], eps)
+
+
+def make_room_episodes(config):
+    return lambda scene, pose, angles: jax.vmap(ph.make_episode, in_axes=(None, None, 0, None))(
+        scene, pose, angles, config)
+
+
+def _timed(fn, arg, repeats):
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        out = jax.block_until_ready(fn(arg))
+    return (time.perf_counter() - t0) / repeats, out
+
+
+def label_stats(eps: ph.Episode, out: ph.Outcome, config: ph.PhysicsConfig) -> dict:
+    e, o = jax.tree.map(np.asarray, eps), jax.tree.map(np.asarray, out)
+    n_act = len(config.angles_deg)
+    action = np.arange(e.turn.shape[0]) % n_act
+    ok = ~o.flagged
+    per_action = {f"{a:+.0f}": float(o.traversable[(action == i) & ok].mean()) for i, a in enumerate(config.angles_deg)}
+    # the slot nearest the corridor is slot 0; count episodes where the robot touched something
+    per_kind = {}
+    for k, name in enumerate(sc.KIND_NAMES):
+        m = ok & o.contact & e.active[:, 0] & (e.kind[:, 0] == k)
+        per_kind[name] = {"episodes": int(m.sum()), "traversable": float(o.traversable[m].mean()) if m.any() else None}
+    return {"episodes": int(len(o.flagged)), "flagged": int(o.flagged.sum()), "flagged_share": float(o.flagged.mean()),
+            "traversable_rate": float(o.traversable[ok].mean()), "contact_rate": float(o.contact[ok].mean()),
+            "per_action": per_action, "per_kind_nearest_touched": per_kind}
+
+
+def main(args) -> int:
+    config = ph.PhysicsConfig()
+    info = device_info()
+    on_gpu = info["platform"] == "gpu"
+    batches = [16] if args.quick else ([256, 1024, 4096, 16384] if on_gpu else [64, 256])
+    simulate = ph.make_simulator(config)
+    fn = jax.jit(jax.vmap(simulate))
+    result = {"benchmark": "physics", "device": info, "config": {"k_objects": config.k_objects,
+              "n_steps": config.n_steps, "timestep": config.timestep, "solver": f"Newton x{config.iterations}",
+              "angles_deg": list(config.angles_deg)}, "rows": []}
+    stats_eps = stats_out = None
+    for b in batches:
+        eps = episodes(b, config)
+        try:
+            t0 = time.perf_counter()
+            out = jax.block_until_ready(fn(eps))
+            first = time.perf_counter() - t0
+            sec, out = _timed(fn, eps, repeats=1 if not on_gpu else 2)
+        except Exception as e:  # out of device memory at this batch size: record and stop growing
+            result["rows"].append({"batch": b, "error": f"{type(e).__name__}: {str(e)[:200]}"})
+            print(json.dumps(result["rows"][-1]))
+            break
+        row = {"batch": b, "seconds_per_batch": sec, "episodes_per_s": b / sec,
+               "env_steps_per_s": b * config.n_steps / sec, "first_call_s": first}
+        result["rows"].append(row)
+        print(json.dumps(row))
+        stats_eps, stats_out = eps, out
+    # where the time goes: the collision stage alone, as many times as the episodes' steps
+    from mujoco import mjx
+    import mujoco
+    mj = mujoco.MjModel.from_xml_string(ph.episode_mjcf(None, config))
+    mx = mjx.put_model(mj)
+    b = batches[0]
+    d = jax.vmap(lambda _: mjx.make_data(mx))(jnp.arange(b))
+    d = jax.jit(jax.vmap(lambda d: mjx.forward(mx, d)))(d)
+    coll = jax.jit(jax.vmap(lambda d: mjx.collision(mx, d)))
+    step = jax.jit(jax.vmap(lambda d: mjx.step(mx, d)))
+    jax.block_until_ready(coll(d))
+    jax.block_until_ready(step(d))
+    reps = 20
+    t_coll, _ = _timed(coll, d, reps)
+    t_step, _ = _timed(step, d, reps)
+    result["step_breakdown"] = {"batch": b, "collision_s_per_step": t_coll, "full_step_s_per_step": t_step,
+                                "collision_share": t_coll / t_step,
+                                "contact_candidates": int(d._impl.contact.dist.shape[-1]),
+                                "note": "template model, every slot parked: the collision share at rest"}
+    print(json.dumps(result["step_breakdown"]))
+    if stats_out is not None:
+        result["labels"] = label_stats(stats_eps, stats_out, config)
+        print(json.dumps(result["labels"]))
+    tag = args.tag or ("gpu" if on_gpu else "cpu")
+    path = write_text_atomic(os.path.join(args.out_dir, f"physics-{tag}.json"), json.dumps(result, indent=1))
+    print(f"wrote {path}")
+    return 0

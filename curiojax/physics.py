@@ -1,0 +1,520 @@
+"""Traversability labels out of physics: the seven actions of the robot simulated with MJX.
+
+An *episode* is one (room, pose, action): the robot first turns in place by the action's angle, then
+drives forward for a fixed time; the action is *traversable* when the robot's displacement along the
+intended heading reaches `PhysicsConfig.success_fraction` of the free-drive distance. Pushing or rolling
+an object away counts as traversable; walls, and objects it cannot move, stall it.
+
+Model (`episode_mjcf`), one fixed structure for every episode so that one compiled MJX model serves them
+all, batched with `jax.vmap`:
+
+* Robot: a 0.45 x 0.33 x 0.47 m box of 22 kg (Kurt3D-like), held 1 cm above the floor on three joints in
+  a frame turned to the final heading: slide-x (forward), slide-y (lateral), hinge-z (yaw). Differential
+  drive is three velocity servos with force limits: forward speed (`speed` m/s, kv 400 N s/m, at most
+  `drive_force` N), lateral speed held at 0 (wheels do not slip sideways: at most `lateral_force` N) and
+  yaw rate (kv 20 N m s, at most `turn_torque` N m). Against what it cannot move the servo saturates and
+  the robot stalls. The robot has no floor contact (its wheels are the servos).
+* Objects: K free bodies (`PhysicsConfig.k_objects`), the K objects of the room nearest the action's
+  swept corridor; the rest of the room is left out. Each slot carries three geoms of fixed types, a box,
+  a sphere and a convex-mesh cylinder (a 16-sided prism); per episode the slot's kind keeps one geom at
+  its true size and shrinks the other two to 1 mm at the body centre, where they touch nothing. Slots
+  with no object float still 10 m above the room (gravity compensated).
+* The MJX gap: MJX has no box-cylinder and no mesh-cylinder collision, so cylinders are convex meshes
+  (box-mesh, mesh-mesh, sphere-mesh and plane-mesh exist). A mesh cannot be resized in MJX by a geom size,
+  so the template holds a unit prism (radius 1, half-length 1) per slot and each episode scales the
+  model's convex-mesh leaves (vertices, face vertices, face normals by the inverse-transpose) by
+  (radius, radius, half-length); `tests/test_physics.py` checks this against a model compiled with the
+  scaled mesh, stepped by MuJoCo's C `mj_step`.
+* Walls are planes (every object-wall pair is a cheap plane pair); the floor is a plane.
+* Every object has the same mass `object_mass` (40 kg) and friction 0.8 whatever its size, so that
+  sliding any object needs mu m g = 314 N, far above the 40 N drive (boxes, upright cylinders and lying
+  cylinders pushed along their axis block), while a rolling object only needs its inertia accelerated
+  (spheres and lying cylinders across the push roll away). 40 kg also keeps the tallest, thinnest objects
+  (0.1 wide, 0.4 tall: tipping needs about m g w / 2h = 49 N) from toppling under the 40 N drive.
+* Newton solver, 10 iterations (4, as in shared/NOTES.md, let MJX blow up a robot pushing a 40 kg box
+  that C held still), timestep 0.01 s.
+
+No silent garbage: an episode is `flagged` (and gets traversable=False; the dataset layer drops it) when
+a state turns non-finite, a contact penetrates deeper than `max_penetration`, a body moves faster than
+`max_speed` or spins faster than `max_spin`, or an object's centre rises `max_rise` above its start or sinks below the floor.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from curiojax import scene as sc
+from curiojax.mjcf import _quat, cylinder_mesh_vertices
+from curiojax.scene import ConfigError, RobotConfig, Scene
+
+TINY = 1e-3  # half-size (m) of a slot's unused geoms
+PARK_HEIGHT = 10.0  # (m) where empty slots float
+MESH_SEGMENTS = 16
+ROBOT_CLEARANCE = 0.01  # (m) the robot body's bottom above the floor
+_FLOOR, _WALL, _ROBOT, _OBJECT = 1, 2, 4, 4  # contype bits; conaffinity below says who meets whom
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsConfig:
+    """Actions, robot drive and checks of the physics episodes (m, s, rad, N, kg).
+
+    angles_deg: the actions' turns in place (deg, positive = counter-clockwise), forward first.
+    speed, drive_time: forward speed (m/s) and time driven after the turn (s); the expected displacement
+        is speed * drive_time. turn_time: time of the turn phase (s), the same for every action.
+    success_fraction: traversable when displacement >= success_fraction * expected.
+    k_objects: objects simulated per episode (those nearest the swept corridor). 8: with C mj_step on
+        48 random (100-object room, pose, action) episodes, K = 8 gave the label of all objects on 48,
+        K = 6 on 47, K = 4 on 46.
+    """
+
+    angles_deg: tuple[float, ...] = (0.0, 20.0, -20.0, 40.0, -40.0, 60.0, -60.0)
+    speed: float = 0.3
+    drive_time: float = 2.0
+    turn_time: float = 0.8
+    success_fraction: float = 0.7
+    k_objects: int = 8
+    timestep: float = 0.01
+    iterations: int = 10
+    robot_mass: float = 22.0
+    drive_force: float = 40.0
+    lateral_force: float = 100.0
+    turn_torque: float = 20.0
+    object_mass: float = 40.0
+    friction: float = 0.8
+    robot_friction: float = 0.1
+    max_penetration: float = 0.03
+    max_speed: float = 3.0
+    max_spin: float = 60.0
+    max_rise: float = 0.3
+
+    def __post_init__(self):
+        _c = sc._check
+        _c(1 <= len(self.angles_deg) <= 32 and all(-180 <= a <= 180 for a in self.angles_deg),
+           "angles_deg", "1 to 32 angles in [-180, 180] deg", self.angles_deg)
+        _c(0.01 <= self.speed <= 2.0, "speed", "in [0.01, 2] m/s", self.speed)
+        _c(0.1 <= self.drive_time <= 20.0, "drive_time", "in [0.1, 20] s", self.drive_time)
+        _c(0.05 <= self.turn_time <= 10.0, "turn_time", "in [0.05, 10] s", self.turn_time)
+        _c(0.0 < self.success_fraction <= 1.0, "success_fraction", "in (0, 1]", self.success_fraction)
+        _c(isinstance(self.k_objects, int) and 1 <= self.k_objects <= 128, "k_objects", "an integer in [1, 128]",
+           self.k_objects)
+        _c(0.001 <= self.timestep <= 0.02, "timestep", "in [0.001, 0.02] s", self.timestep)
+        for name in ("robot_mass", "drive_force", "lateral_force", "turn_torque", "object_mass"):
+            _c(getattr(self, name) > 0, name, "positive", getattr(self, name))
+        _c(0.0 <= self.friction <= 5.0, "friction", "in [0, 5]", self.friction)
+        _c(0.0 <= self.robot_friction <= 5.0, "robot_friction", "in [0, 5]", self.robot_friction)
+
+    @property
+    def expected(self) -> float:
+        """Free-drive displacement (m)."""
+        return self.speed * self.drive_time
+
+    @property
+    def n_turn(self) -> int:
+        return int(round(self.turn_time / self.timestep))
+
+    @property
+    def n_steps(self) -> int:
+        return self.n_turn + int(round(self.drive_time / self.timestep))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Episode:
+    """The physical parameters of one episode (leading batch axes allowed), K object slots.
+
+    robot_xy: (2,) start (m). heading: () final heading (rad). turn: () turn in place (rad).
+    active: (K,) slot holds an object. kind: (K,) kind code. half: (K, 3) box half-sizes, or (r, r, L/2)
+    for round kinds (m). pos: (K, 3) centres (m). quat: (K, 4) orientations (w, x, y, z).
+    room_size: () m.
+    """
+
+    robot_xy: jax.Array
+    heading: jax.Array
+    turn: jax.Array
+    active: jax.Array
+    kind: jax.Array
+    half: jax.Array
+    pos: jax.Array
+    quat: jax.Array
+    room_size: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Outcome:
+    """Result of episodes (leading batch axes as the input).
+
+    traversable: bool. displacement: robot travel along the heading (m). lateral: across it (m).
+    contact: the robot touched an object. flagged: implausible state, no label. object_travel: (K,) how
+    far each object's centre moved on the floor (m). sim_time: simulated seconds.
+    """
+
+    traversable: jax.Array
+    displacement: jax.Array
+    lateral: jax.Array
+    contact: jax.Array
+    flagged: jax.Array
+    object_travel: jax.Array
+    sim_time: jax.Array
+
+
+# ----------------------------------------------------------------------------------------------
+# Episodes from scenes
+
+def _quat_of(rot: jax.Array) -> jax.Array:
+    """(..., 4) quaternion (w, x, y, z) of (..., 3, 3) rotations (all proper; branch-free Shepperd)."""
+    m = rot
+    t = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    cands = jnp.stack([
+        jnp.stack([1 + t, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1),
+        jnp.stack([m[..., 2, 1] - m[..., 1, 2], 1 + m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2],
+                   m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
+        jnp.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0],
+                   1 - m[..., 0, 0] + m[..., 1, 1] - m[..., 2, 2], m[..., 1, 2] + m[..., 2, 1]], -1),
+        jnp.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1],
+                   1 - m[..., 0, 0] - m[..., 1, 1] + m[..., 2, 2]], -1)], -2)
+    diag = jnp.stack([t, m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], -1)
+    best = jnp.take_along_axis(cands, jnp.argmax(diag, -1)[..., None, None], -2)[..., 0, :]
+    q = best / jnp.linalg.norm(best, axis=-1, keepdims=True)
+    return q * jnp.where(q[..., :1] < 0, -1.0, 1.0)
+
+
+def corridor_distance(scene: Scene, pose: jax.Array, heading: jax.Array, length: float) -> jax.Array:
+    """(N,) gap (m) between each object's footprint circle and the segment the robot's centre sweeps,
+    from pose[:2] for `length` m along `heading`; invalid slots get +inf."""
+    d = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
+    rel = scene.xy - pose[:2]
+    along = jnp.clip(rel @ d, 0.0, length)
+    dist = jnp.linalg.norm(rel - along[:, None] * d, axis=-1) - sc.footprint_radius(scene)
+    return jnp.where(scene.valid, dist, jnp.inf)
+
+
+def make_episode(scene: Scene, pose: jax.Array, angle: jax.Array, config: PhysicsConfig = PhysicsConfig()) -> Episode:
+    """The episode of action `angle` (rad) from `pose` (x, y, yaw) in `scene`: the K objects nearest the
+    corridor swept by the robot's centre (drive distance plus the robot's half-diagonal). Pure."""
+    heading = pose[2] + angle
+    reach = config.expected + 0.5 * math.hypot(RobotConfig().length, RobotConfig().width)
+    gap = corridor_distance(scene, pose, heading, reach)
+    k = min(config.k_objects, scene.n_slots)
+    _, idx = jax.lax.top_k(-gap, k)
+    active = jnp.isfinite(gap[idx])
+    if k < config.k_objects:
+        pad = config.k_objects - k
+        idx = jnp.concatenate([idx, jnp.zeros(pad, idx.dtype)])
+        active = jnp.concatenate([active, jnp.zeros(pad, bool)])
+    half = 0.5 * scene.size[idx]
+    kind = scene.kind[idx]
+    return Episode(robot_xy=pose[:2], heading=heading, turn=jnp.asarray(angle, jnp.float32), active=active,
+                   kind=kind, half=half, pos=sc.centre(scene)[idx], quat=_quat_of(sc.rotation(scene)[idx]),
+                   room_size=scene.room_size)
+
+
+# ----------------------------------------------------------------------------------------------
+# The MuJoCo model
+
+def _inertia(kind, half, mass):
+    """(..., 3) principal inertia (kg m^2) about the geom's local axes."""
+    box = mass / 3 * jnp.stack([half[..., 1] ** 2 + half[..., 2] ** 2, half[..., 0] ** 2 + half[..., 2] ** 2,
+                                half[..., 0] ** 2 + half[..., 1] ** 2], -1)
+    r, h = half[..., 0], half[..., 2]
+    sphere = jnp.repeat((0.4 * mass * r ** 2)[..., None], 3, -1)
+    side = mass * (3 * r ** 2 + 4 * h ** 2) / 12
+    cyl = jnp.stack([side, side, 0.5 * mass * r ** 2], -1)
+    return jnp.where((kind == sc.BOX)[..., None], box, jnp.where((kind == sc.SPHERE)[..., None], sphere, cyl))
+
+
+def _slot_sizes(ep: Episode):
+    """Per slot (K, 3) half-sizes of the box geom, sphere geom and mesh scale; unused ones are TINY."""
+    is_box, is_sph = ep.kind == sc.BOX, ep.kind == sc.SPHERE
+    is_cyl = ~is_box & ~is_sph
+    tiny = jnp.full_like(ep.half, TINY)
+    pick = lambda m: jnp.where((m & ep.active)[:, None], ep.half, tiny)
+    return pick(is_box), pick(is_sph), pick(is_cyl)
+
+
+def _heading_quat(heading):
+    return jnp.stack([jnp.cos(heading / 2), 0.0 * heading, 0.0 * heading, jnp.sin(heading / 2)], -1)
+
+
+def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) -> str:
+    """MJCF XML of one (unbatched) episode, or of the template (every slot empty, unit meshes) when ep is
+    None. The MJX path compiles the template once and writes each episode into its leaves
+    (`episode_model`); the C reference compiles this XML per episode."""
+    k = config.k_objects
+    rl, rw, rh = RobotConfig().length, RobotConfig().width, RobotConfig().height
+    if ep is None:
+        ep = Episode(robot_xy=jnp.zeros(2), heading=jnp.float32(0), turn=jnp.float32(0), active=jnp.zeros(k, bool),
+                     kind=jnp.zeros(k, jnp.int32), half=jnp.ones((k, 3)), pos=jnp.zeros((k, 3)),
+                     quat=jnp.tile(jnp.array([1.0, 0, 0, 0]), (k, 1)), room_size=jnp.float32(3.0))
+        scales = [np.ones((k, 3))] * 3
+        template = True
+    else:
+        scales = [np.asarray(s, np.float64) for s in _slot_sizes(ep)]
+        template = False
+    e = jax.tree.map(np.asarray, ep)
+    half = float(e.room_size) / 2
+    unit = cylinder_mesh_vertices(MESH_SEGMENTS)
+    f = lambda v: " ".join(f"{x:.9g}" for x in np.ravel(v))
+    assets = ['<material name="plain" rgba=".7 .7 .7 1"/>']
+    world = [f'<geom name="floor" type="plane" size="{half} {half} 0.1" contype="{_FLOOR}" conaffinity="0" '
+             f'material="plain"/>']
+    for name, pos, axis in (("wall_px", (half, 0, 0.5), (-1, 0, 0)), ("wall_nx", (-half, 0, 0.5), (1, 0, 0)),
+                            ("wall_py", (0, half, 0.5), (0, -1, 0)), ("wall_ny", (0, -half, 0.5), (0, 1, 0))):
+        world.append(f'<geom name="{name}" type="plane" size="{half} 0.5 0.1" pos="{f(pos)}" zaxis="{f(axis)}" '
+                     f'contype="{_WALL}" conaffinity="0"/>')
+    hq = np.asarray(_heading_quat(e.heading))
+    world.append(
+        f'<body name="robot" pos="{f(e.robot_xy)} {rh / 2 + ROBOT_CLEARANCE}" quat="{f(hq)}">'
+        f'<joint name="fwd" type="slide" axis="1 0 0"/><joint name="lat" type="slide" axis="0 1 0"/>'
+        f'<joint name="yaw" type="hinge" axis="0 0 1"/>'
+        f'<inertial pos="0 0 0" mass="{config.robot_mass}" '
+        f'diaginertia="{f(config.robot_mass / 12 * np.array([rw**2 + rh**2, rl**2 + rh**2, rl**2 + rw**2]))}"/>'
+        f'<geom name="robot" type="box" size="{rl / 2} {rw / 2} {rh / 2}" contype="{_ROBOT}" '
+        f'conaffinity="{_WALL | _OBJECT}" friction="{config.robot_friction}" priority="1"/></body>')
+    inertia = np.asarray(_inertia(e.kind, e.half, config.object_mass))
+    for i in range(k):
+        active = bool(e.active[i])
+        pos = e.pos[i] if active else np.array([0.0, 0.0, PARK_HEIGHT + i])
+        quat = e.quat[i] if active else np.array([1.0, 0, 0, 0])
+        box, sph, cyl = (s[i] for s in scales)
+        assets.append(f'<mesh name="cyl{i}" vertex="{f(unit * cyl)}"/>')
+        con = f'contype="{_OBJECT}" conaffinity="{_FLOOR | _WALL | _OBJECT}" friction="{config.friction}"'
+        world.append(
+            f'<body name="obj{i}" pos="{f(pos)}" quat="{f(quat)}" gravcomp="{0 if active and not template else 1}">'
+            f'<freejoint/><inertial pos="0 0 0" mass="{config.object_mass}" diaginertia="{f(inertia[i])}"/>'
+            f'<geom name="box{i}" type="box" size="{f(box)}" {con}/>'
+            f'<geom name="sph{i}" type="sphere" size="{sph[0]:.9g}" {con}/>'
+            f'<geom name="cyl{i}" type="mesh" mesh="cyl{i}" {con}/></body>')
+    acts = (f'<velocity joint="fwd" kv="400" forcelimited="true" forcerange="{-config.drive_force} {config.drive_force}"/>'
+            f'<velocity joint="lat" kv="400" forcelimited="true" '
+            f'forcerange="{-config.lateral_force} {config.lateral_force}"/>'
+            f'<velocity joint="yaw" kv="20" forcelimited="true" forcerange="{-config.turn_torque} {config.turn_torque}"/>')
+    return (f'<mujoco>\n<compiler inertiafromgeom="false"/>\n'
+            f'<option timestep="{config.timestep}" solver="Newton" iterations="{config.iterations}" '
+            f'ls_iterations="{2 * config.iterations}"/>\n'
+            f'<asset>\n' + "\n".join(assets) + "\n</asset>\n<worldbody>\n" + "\n".join(world)
+            + f"\n</worldbody>\n<actuator>{acts}</actuator>\n</mujoco>\n")
+
+
+def controls(ep: Episode, t: jax.Array, config: PhysicsConfig) -> jax.Array:
+    """(3,) servo targets at time t (s): yaw rate during the turn phase, forward speed after it."""
+    turning = t < config.n_turn * config.timestep
+    return jnp.stack([jnp.where(turning, 0.0, config.speed), 0.0 * t,
+                      jnp.where(turning, ep.turn / (config.n_turn * config.timestep), 0.0)])
+
+
+def initial_qpos(ep: Episode, config: PhysicsConfig) -> jax.Array:
+    """(3 + 7K,) start state: the robot's frame faces the final heading, so its hinge starts at -turn."""
+    park = jnp.stack([jnp.zeros(config.k_objects), jnp.zeros(config.k_objects),
+                      PARK_HEIGHT + jnp.arange(config.k_objects)], -1)
+    pos = jnp.where(ep.active[:, None], ep.pos, park)
+    quat = jnp.where(ep.active[:, None], ep.quat, jnp.array([1.0, 0, 0, 0]))
+    return jnp.concatenate([jnp.stack([0.0, 0.0, -ep.turn]), jnp.concatenate([pos, quat], -1).ravel()])
+
+
+def _too_fast(qvel: jax.Array, config: PhysicsConfig, xp=jnp) -> jax.Array:
+    """() bool: a linear speed above max_speed (m/s) or a spin above max_spin (rad/s). qvel is the robot's
+    (fwd, lat, yaw) then per object free joint (linear world, angular local)."""
+    obj = qvel[3:].reshape(-1, 6)
+    lin = xp.concatenate([xp.abs(qvel[:2]), xp.linalg.norm(obj[:, :3], axis=-1)])
+    ang = xp.concatenate([xp.abs(qvel[2:3]), xp.linalg.norm(obj[:, 3:], axis=-1)])
+    return (xp.max(lin) > config.max_speed) | (xp.max(ang) > config.max_spin)
+
+
+def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0):
+    """Compiles the template once and returns `simulate(ep) -> Outcome` (pure, jit/vmap-able), or with
+    trace_every > 0 `simulate(ep) -> (Outcome, robot_xy (T, 2), object_xy (T, K, 2))` sampled every
+    trace_every steps (world frame, m)."""
+    import mujoco
+    from mujoco import mjx
+    mj = mujoco.MjModel.from_xml_string(episode_mjcf(None, config))
+    base = mjx.put_model(mj)
+    k = config.k_objects
+    gid = lambda n: mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, n)
+    box_g = np.array([gid(f"box{i}") for i in range(k)])
+    sph_g = np.array([gid(f"sph{i}") for i in range(k)])
+    cyl_g = np.array([gid(f"cyl{i}") for i in range(k)])
+    robot_g = gid("robot")
+    robot_b = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, "robot")
+    obj_b = np.array([mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, f"obj{i}") for i in range(k)])
+    mesh_ids = [int(mj.geom_dataid[g]) for g in cyl_g]
+    unit_mesh = [base._impl.mesh_convex[m] for m in mesh_ids]
+    data0 = mjx.make_data(base)
+
+    def model_for(ep: Episode):
+        box, sph, cyl = _slot_sizes(ep)
+        size = base.geom_size.at[box_g].set(box).at[sph_g].set(sph).at[cyl_g].set(cyl)
+        rb = base.geom_rbound.at[box_g].set(jnp.linalg.norm(box, axis=-1)).at[sph_g].set(sph[:, 0])
+        rb = rb.at[cyl_g].set(jnp.linalg.norm(cyl[:, 1:], axis=-1))
+        inertia = _inertia(ep.kind, ep.half, config.object_mass)
+        inertia = jnp.where(ep.active[:, None], inertia, 1.0)
+        body_inertia = base.body_inertia.at[obj_b].set(inertia)
+        inv = base.body_invweight0.at[obj_b].set(
+            jnp.stack([jnp.full(k, 1 / config.object_mass), jnp.mean(1 / inertia, -1)], -1))
+        grav = base.body_gravcomp.at[obj_b].set(jnp.where(ep.active, 0.0, 1.0))
+        body_pos = base.body_pos.at[robot_b].set(jnp.concatenate([ep.robot_xy, base.body_pos[robot_b, 2:]]))
+        body_quat = base.body_quat.at[robot_b].set(_heading_quat(ep.heading))
+        meshes = list(base._impl.mesh_convex)
+        for i, m in enumerate(mesh_ids):
+            s = cyl[i]
+            u = unit_mesh[i]
+            n = u.face_normal / s
+            meshes[m] = u.replace(vert=u.vert * s, face=u.face * s,
+                                  face_normal=n / jnp.linalg.norm(n, axis=-1, keepdims=True))
+        mx = base.replace(geom_size=size, geom_rbound=rb, body_inertia=body_inertia, body_invweight0=inv,
+                          body_gravcomp=grav, body_pos=body_pos, body_quat=body_quat)
+        return mx.tree_replace({"_impl.mesh_convex": tuple(meshes)})
+
+    def simulate(ep: Episode):
+        mx = model_for(ep)
+        d = data0.replace(qpos=initial_qpos(ep, config))
+        z0 = ep.pos[:, 2]
+        xy0 = jnp.where(ep.active[:, None], ep.pos[:, :2], 0.0)
+
+        def body(carry, step):
+            d, contact, bad = carry
+            d = d.replace(ctrl=controls(ep, step * config.timestep, config))
+            d = mjx.step(mx, d)
+            dist = d._impl.contact.dist
+            contact = contact | jnp.any(jnp.any(d._impl.contact.geom == robot_g, -1) & (dist < 1e-3))
+            obj = d.xpos[obj_b]
+            bad = bad | ~jnp.all(jnp.isfinite(d.qpos)) | ~jnp.all(jnp.isfinite(d.qvel)) | _too_fast(d.qvel, config)
+            bad = bad | (jnp.min(dist) < -config.max_penetration)
+            bad = bad | jnp.any(ep.active & ((obj[:, 2] > z0 + config.max_rise) | (obj[:, 2] < 0.0)))
+            out = None
+            if trace_every:
+                out = (d.xpos[robot_b, :2], obj[:, :2])
+            return (d, contact, bad), out
+
+        (d, contact, bad), trace = jax.lax.scan(body, (d, jnp.bool_(False), jnp.bool_(False)),
+                                                jnp.arange(config.n_steps))
+        disp, lat = d.qpos[0], d.qpos[1]
+        travel = jnp.where(ep.active, jnp.linalg.norm(d.xpos[obj_b, :2] - xy0, axis=-1), 0.0)
+        out = Outcome(traversable=~bad & (disp >= config.success_fraction * config.expected),
+                      displacement=disp, lateral=lat, contact=contact, flagged=bad, object_travel=travel,
+                      sim_time=jnp.float32(config.n_steps * config.timestep))
+        if trace_every:
+            rxy, oxy = trace
+            return out, rxy[::trace_every], oxy[::trace_every]
+        return out
+
+    return simulate
+
+
+def make_labeller(config: PhysicsConfig = PhysicsConfig()):
+    """Returns `label(scene, pose) -> Outcome` with a leading action axis (len(config.angles_deg),), in the
+    order of config.angles_deg (forward first). Pure; jit/vmap over (scene, pose) adds batch axes."""
+    simulate = make_simulator(config)
+    angles = jnp.deg2rad(jnp.asarray(config.angles_deg, jnp.float32))
+
+    def label(scene: Scene, pose: jax.Array) -> Outcome:
+        eps = jax.vmap(make_episode, in_axes=(None, None, 0, None))(scene, pose, angles, config)
+        return jax.vmap(simulate)(eps)
+
+    return label
+
+
+# ----------------------------------------------------------------------------------------------
+# C reference
+
+def reference_outcome(ep: Episode, config: PhysicsConfig = PhysicsConfig()) -> Outcome:
+    """The same episode compiled from `episode_mjcf` and stepped by MuJoCo's C `mj_step` (one episode,
+    numpy in, numpy out). Uses the same flag thresholds, checked at every step."""
+    import mujoco
+    mj = mujoco.MjModel.from_xml_string(episode_mjcf(ep, config))
+    d = mujoco.MjData(mj)
+    e = jax.tree.map(np.asarray, ep)
+    d.qpos[:] = np.asarray(initial_qpos(ep, config))
+    k = config.k_objects
+    robot_g = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, "robot")
+    obj_b = [mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, f"obj{i}") for i in range(k)]
+    z0 = e.pos[:, 2]
+    contact = bad = False
+    ctrls = np.asarray(jax.vmap(lambda t: controls(ep, t, config))(jnp.arange(config.n_steps) * config.timestep))
+    for step in range(config.n_steps):
+        d.ctrl[:] = ctrls[step]
+        mujoco.mj_step(mj, d)
+        if d.ncon:
+            geom, dist = d.contact.geom[:d.ncon], d.contact.dist[:d.ncon]
+            contact |= bool(((geom == robot_g).any(1) & (dist < 1e-3)).any())
+            bad |= bool(dist.min() < -config.max_penetration)
+        obj = d.xpos[obj_b]
+        bad |= not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
+        bad |= bool(_too_fast(d.qvel, config, np))
+        bad |= bool(np.any(e.active & ((obj[:, 2] > z0 + config.max_rise) | (obj[:, 2] < 0.0))))
+    disp, lat = float(d.qpos[0]), float(d.qpos[1])
+    xy0 = np.where(e.active[:, None], e.pos[:, :2], 0.0)
+    travel = np.where(e.active, np.linalg.norm(d.xpos[obj_b, :2] - xy0, axis=-1), 0.0)
+    return Outcome(traversable=np.bool_(not bad and disp >= config.success_fraction * config.expected),
+                   displacement=np.float64(disp), lateral=np.float64(lat), contact=np.bool_(contact),
+                   flagged=np.bool_(bad), object_travel=travel, sim_time=np.float64(config.n_steps * config.timestep))
+
+
+# ----------------------------------------------------------------------------------------------
+# `curiojax label`
+
+def label_command(args) -> int:
+    """`curiojax label`: the seven actions' labels of a JSON scene and pose as one JSON object on stdout,
+    and/or (--out) a picture of the simulated paths of a random (or the given) room and pose."""
+    import json
+    config = PhysicsConfig(k_objects=args.k)
+    if args.scene:
+        if args.pose is None:
+            raise ConfigError("--pose X Y YAW must be given with --scene")
+        scene = sc.load_scene(args.scene)
+        pose = jnp.asarray(args.pose, jnp.float32)
+        half = float(scene.room_size) / 2
+        sc._check(bool(np.all(np.isfinite(args.pose))) and abs(args.pose[0]) < half and abs(args.pose[1]) < half,
+                  "--pose", f"finite, with |x|, |y| < {half} m (inside the room)", args.pose)
+    else:
+        if args.pose is not None:
+            raise ConfigError("--pose needs --scene (a random room draws its own pose)")
+        k_room, k_pose = jax.random.split(jax.random.PRNGKey(args.seed))
+        pose, scene = sc.place_robot(k_pose, sc.random_scene(k_room, sc.SceneConfig()))
+    angles = jnp.deg2rad(jnp.asarray(config.angles_deg, jnp.float32))
+    eps = jax.vmap(make_episode, in_axes=(None, None, 0, None))(scene, pose, angles, config)
+    simulate = make_simulator(config, trace_every=10 if args.out else 0)
+    result = jax.jit(jax.vmap(simulate))(eps)
+    out, trace = (result[0], result[1:]) if args.out else (result, None)
+    o = jax.tree.map(np.asarray, out)
+    actions = [{"angle_deg": float(a), "traversable": bool(o.traversable[i]),
+                "displacement": round(float(o.displacement[i]), 4), "expected": round(config.expected, 4),
+                "flagged": bool(o.flagged[i]), "contact": bool(o.contact[i])}
+               for i, a in enumerate(config.angles_deg)]
+    print(json.dumps({"actions": actions, "pose": [round(float(v), 6) for v in np.asarray(pose)],
+                      "k_objects": config.k_objects, "sim_time_s": float(o.sim_time[0]),
+                      "success_fraction": config.success_fraction}))
+    if args.out:
+        _draw_paths(args.out, scene, pose, eps, o, trace, config)
+    return 0
+
+
+def _draw_paths(path, scene, pose, eps, out, trace, config) -> None:
+    import io
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from curiojax.io import write_bytes_atomic
+    from curiojax.render import draw_room
+    robot_xy, obj_xy = (np.asarray(t) for t in trace)
+    fig, ax = plt.subplots(figsize=(6.5, 6.5))
+    draw_room(ax, scene, pose)
+    active = np.asarray(eps.active)
+    for i, angle in enumerate(config.angles_deg):
+        colour = "tab:green" if out.traversable[i] else ("tab:gray" if out.flagged[i] else "tab:red")
+        ax.plot(robot_xy[i, :, 0], robot_xy[i, :, 1], color=colour, lw=1.5)
+        ax.annotate(f"{angle:+.0f}", robot_xy[i, -1], fontsize=7, color=colour)
+        for k in np.flatnonzero(active[i] & (out.object_travel[i] > 0.01)):
+            ax.plot(obj_xy[i, :, k, 0], obj_xy[i, :, k, 1], color="k", lw=1, ls=":")
+    ax.set_title("simulated actions: green traversable, red blocked, grey flagged; dotted: pushed objects",
+                 fontsize=8)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    write_bytes_atomic(path, buf.getvalue())
+    print(f"wrote {path}", file=__import__("sys").stderr)

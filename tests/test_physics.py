@@ -1,0 +1,131 @@
+"""Physics labels: canonical one-object scenes (MJX), MJX against C mj_step, K nearest objects against
+all, flags. One MJX compile (K = 1) serves the whole module; the rest is C MuJoCo."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from curiojax import physics as ph
+from curiojax import scene as sc
+
+CFG = ph.PhysicsConfig(k_objects=1)
+ROBOT_X = -0.8  # the robot starts here facing +x; the room is 3 m, so 2.3 m of floor lie ahead
+
+
+def one_object(kind, size, gap, yaw=0.0, y=0.0):
+    """A room with one object whose footprint starts `gap` m ahead of the robot's front face."""
+    size = np.asarray(size, np.float32)
+    if kind == sc.BOX:
+        ext = size[0] / 2
+    elif kind == sc.LYING_CYLINDER:
+        ext = abs(math.cos(yaw)) * size[2] / 2 + abs(math.sin(yaw)) * size[0] / 2
+    else:
+        ext = size[0] / 2
+    x = ROBOT_X + 0.225 + gap + ext
+    return sc.Scene(kind=jnp.array([kind], jnp.int32), size=jnp.asarray(size)[None], xy=jnp.array([[x, y]]),
+                    yaw=jnp.array([yaw], jnp.float32), valid=jnp.array([True]), room_size=jnp.float32(3.0),
+                    wall_height=jnp.float32(1.0))
+
+
+POSE = jnp.array([ROBOT_X, 0.0, 0.0])
+# (name, scene, action angle (deg), expected label): the paper's affordances at several sizes and gaps.
+CASES = [
+    ("sphere 0.12 gap 0.05", one_object(sc.SPHERE, [.12] * 3, 0.05), 0, True),
+    ("sphere 0.24 gap 0.20", one_object(sc.SPHERE, [.24] * 3, 0.20), 0, True),
+    ("sphere 0.38 gap 0.05", one_object(sc.SPHERE, [.38] * 3, 0.05), 0, True),
+    ("box 0.12 gap 0.05", one_object(sc.BOX, [.12, .12, .12], 0.05), 0, False),
+    ("box 0.25x0.10x0.38 gap 0.20", one_object(sc.BOX, [.25, .10, .38], 0.20), 0, False),
+    ("box 0.38 gap 0.05", one_object(sc.BOX, [.38, .38, .20], 0.05), 0, False),
+    ("upright cyl 0.10x0.40 gap 0.05", one_object(sc.CYLINDER, [.10, .10, .40], 0.05), 0, False),
+    ("upright cyl 0.30x0.20 gap 0.20", one_object(sc.CYLINDER, [.30, .30, .20], 0.20), 0, False),
+    ("lying cyl 0.2x0.35 along", one_object(sc.LYING_CYLINDER, [.2, .2, .35], 0.05, 0.0), 0, False),
+    ("lying cyl 0.2x0.35 30deg", one_object(sc.LYING_CYLINDER, [.2, .2, .35], 0.05, math.radians(30)), 0, False),
+    ("lying cyl 0.2x0.35 across", one_object(sc.LYING_CYLINDER, [.2, .2, .35], 0.05, math.pi / 2), 0, True),
+    ("lying cyl 0.3x0.25 across", one_object(sc.LYING_CYLINDER, [.3, .3, .25], 0.15, math.pi / 2), 0, True),
+    # turning first: the object ahead of the +40 deg heading blocks it, the free -40 deg heading is clear
+    ("box on the +40 deg path", one_object(sc.BOX, [.3, .3, .3], 0.10, 0.0, 0.40), 40, False),
+    ("free -40 deg path", one_object(sc.BOX, [.3, .3, .3], 0.10, 0.0, 0.40), -40, True),
+]
+
+
+@pytest.fixture(scope="module")
+def mjx_outcomes():
+    simulate = jax.jit(jax.vmap(ph.make_simulator(CFG)))
+    eps = [ph.make_episode(s, POSE, jnp.float32(math.radians(a)), CFG) for _, s, a, _ in CASES]
+    wall = ph.make_episode(one_object(sc.SPHERE, [.1] * 3, 0.05, 0.0, 1.2), jnp.array([1.0, 0.0, 0.0]),
+                           jnp.float32(0.0), CFG)  # 0.275 m from the +x wall, object off the path
+    # an object left overlapping the robot: the contact starts 0.1 m deep and must be flagged
+    overlap = ph.make_episode(one_object(sc.BOX, [.3, .3, .3], -0.35), POSE, jnp.float32(0.0), CFG)
+    batch = jax.tree.map(lambda *a: jnp.stack(a), *eps, wall, overlap)
+    out = jax.tree.map(np.asarray, simulate(batch))
+    return batch, out
+
+
+def test_canonical_affordances(mjx_outcomes):
+    _, out = mjx_outcomes
+    for i, (name, _, _, want) in enumerate(CASES):
+        assert not out.flagged[i], name
+        assert bool(out.traversable[i]) == want, (name, out.displacement[i])
+    pushed = [i for i, c in enumerate(CASES) if c[3] and "free" not in c[0]]
+    assert np.all(out.contact[pushed]) and np.all(out.object_travel[pushed, 0] > 0.1)  # pushed away, not missed
+    held = [i for i, c in enumerate(CASES) if c[0].startswith(("box", "upright"))]
+    assert np.all(out.object_travel[held, 0] < 0.05)  # what blocks stays put (a 30 deg cylinder may slide off)
+
+
+def test_wall_blocks_and_overlap_is_flagged(mjx_outcomes):
+    _, out = mjx_outcomes
+    wall, overlap = len(CASES), len(CASES) + 1
+    assert not out.flagged[wall] and not out.traversable[wall]
+    assert 0.2 < out.displacement[wall] < 0.3  # it stops at the wall, 0.275 m ahead
+    assert out.flagged[overlap] and not out.traversable[overlap]
+
+
+def test_mjx_matches_c_mj_step(mjx_outcomes):
+    """The episode compiled from its own XML (scaled mesh) and stepped by C gives MJX's label."""
+    batch, out = mjx_outcomes
+    for i in range(len(CASES) + 2):
+        ref = ph.reference_outcome(jax.tree.map(lambda a: a[i], batch), CFG)
+        name = CASES[i][0] if i < len(CASES) else "wall/overlap"
+        assert bool(ref.traversable) == bool(out.traversable[i]), name
+        assert bool(ref.flagged) == bool(out.flagged[i]), name
+        if not out.flagged[i]:
+            assert abs(float(ref.displacement) - float(out.displacement[i])) < 0.05, name
+
+
+def test_k_nearest_objects_give_the_labels_of_all_objects():
+    """C mj_step with the K = 8 default against all objects of the room, random 100-object rooms (12
+    episodes here; 48 of 48 agreed in a longer run, see PhysicsConfig.k_objects)."""
+    cfg = ph.PhysicsConfig()
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    scenes = jax.vmap(sc.random_scene)(keys)
+    poses, scenes = jax.vmap(sc.place_robot)(jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), scenes)
+    agree = total = 0
+    for r in range(len(keys)):
+        scene, pose = jax.tree.map(lambda a: a[r], scenes), poses[r]
+        for angle in (0.0, 20.0, -40.0, 60.0):
+            a = jnp.float32(math.radians(angle))
+            near = ph.reference_outcome(ph.make_episode(scene, pose, a, cfg), cfg)
+            n = int(scene.valid.sum())
+            all_cfg = ph.PhysicsConfig(k_objects=n)
+            full = ph.reference_outcome(ph.make_episode(scene, pose, a, all_cfg), all_cfg)
+            agree += bool(near.traversable) == bool(full.traversable)
+            total += 1
+    assert agree / total >= 0.99, (agree, total)
+
+
+def test_config_errors():
+    with pytest.raises(sc.ConfigError, match="k_objects"):
+        ph.PhysicsConfig(k_objects=0)
+    with pytest.raises(sc.ConfigError, match="success_fraction"):
+        ph.PhysicsConfig(success_fraction=1.5)
+
+
+def test_label_cli_user_errors(tmp_path, capsys):
+    from curiojax.cli import main
+    path = tmp_path / "room.json"
+    path.write_text('{"room": {"size": 3.0}, "objects": [{"kind": "sphere", "size": [0.2], "xy": [0.5, 0.0]}]}')
+    assert main(["label", "--scene", str(path)]) == 2
+    assert main(["label", "--scene", str(path), "--pose", "2.0", "0", "0"]) == 2
+    assert "--pose must be" in capsys.readouterr().err
