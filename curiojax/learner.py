@@ -131,15 +131,17 @@ def _projected_gradient(state: SVMState, s: jax.Array, C: float) -> jax.Array:
     return jnp.where(state.seen, pg, 0.0)
 
 
-def _argmax(x: jax.Array, block: int = 128) -> jax.Array:
+def _argmax(x: jax.Array) -> jax.Array:
     """jnp.argmax (first maximum) of a NaN-free (n,) vector, as a max over blocks then an argmax in the
     winning block: XLA CPU's argmax is a scalar (value, index) loop, a plain max vectorises, so under
-    the stream's vmap this is ~3x faster there."""
+    the stream's vmap this is ~3x faster there. Blocks divide n where they can, as padding costs a copy."""
     n = x.shape[0]
+    block = next((b for b in range(128, 31, -1) if n % b == 0), 128)
     if n <= block:
         return jnp.argmax(x)
     nb = -(-n // block)
-    xb = jnp.pad(x, (0, nb * block - n), constant_values=-jnp.inf).reshape(nb, block)
+    xb = jnp.pad(x, (0, nb * block - n), constant_values=-jnp.inf) if nb * block > n else x
+    xb = xb.reshape(nb, block)
     j = jnp.argmax(jnp.max(xb, axis=1))
     return j * block + jnp.argmax(xb[j])
 
