@@ -34,9 +34,17 @@ all, batched with `jax.vmap`:
 * Newton solver, 10 iterations (4, as in shared/NOTES.md, let MJX blow up a robot pushing a 40 kg box
   that C held still), timestep 0.01 s.
 
-No silent garbage: an episode is `flagged` (and gets traversable=False; the dataset layer drops it) when
-a state turns non-finite, a contact penetrates deeper than `max_penetration`, a body moves faster than
-`max_speed` or spins faster than `max_spin`, or an object's centre rises `max_rise` above its start or sinks below the floor.
+Measured (tests/test_physics.py; labels equal in MJX and C): spheres of 0.12-0.38 m roll away; boxes of
+0.12-0.38 m and upright cylinders (0.10 x 0.40, 0.30 x 0.20) block; lying cylinders (0.2 x 0.35, 0.3 x 0.25)
+roll when the axis is across the push (90 deg) and block along it (0 deg) and at 30 deg. The 'rolls' /
+'blocks' boundary of a lying 0.2 x 0.35 m cylinder 0.3 m ahead lies between 30 and 60 deg for C mj_step
+(60 and 75 deg roll: 0.50, 0.51 m of 0.6) but between 75 and 90 deg for MJX (60 and 75 deg: 0.23, 0.28 m
+with 10 Newton iterations, 0.39, 0.41 m with 20): oblique lying cylinders are where MJX and C part.
+
+No silent garbage: an episode is `flagged` (and gets traversable=False; `drop_flagged` takes it out of a
+dataset and counts it) when a state turns non-finite, a contact penetrates deeper than `max_penetration`,
+a body moves faster than `max_speed` or spins faster than `max_spin`, or an object's centre rises
+`max_rise` above its start or sinks below the floor.
 """
 from __future__ import annotations
 
@@ -48,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from curiojax import scene as sc
-from curiojax.mjcf import _quat, cylinder_mesh_vertices
+from curiojax.mjcf import cylinder_mesh_vertices
 from curiojax.scene import ConfigError, RobotConfig, Scene
 
 TINY = 1e-3  # half-size (m) of a slot's unused geoms
@@ -289,10 +297,10 @@ def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) ->
             f'<geom name="box{i}" type="box" size="{f(box)}" {con}/>'
             f'<geom name="sph{i}" type="sphere" size="{sph[0]:.9g}" {con}/>'
             f'<geom name="cyl{i}" type="mesh" mesh="cyl{i}" {con}/></body>')
-    acts = (f'<velocity joint="fwd" kv="400" forcelimited="true" forcerange="{-config.drive_force} {config.drive_force}"/>'
-            f'<velocity joint="lat" kv="400" forcelimited="true" '
-            f'forcerange="{-config.lateral_force} {config.lateral_force}"/>'
-            f'<velocity joint="yaw" kv="20" forcelimited="true" forcerange="{-config.turn_torque} {config.turn_torque}"/>')
+    servo = lambda joint, kv, lim: (f'<velocity joint="{joint}" kv="{kv}" forcelimited="true" '
+                                    f'forcerange="{-lim} {lim}"/>')
+    acts = (servo("fwd", 400, config.drive_force) + servo("lat", 400, config.lateral_force)
+            + servo("yaw", 20, config.turn_torque))
     return (f'<mujoco>\n<compiler inertiafromgeom="false"/>\n'
             f'<option timestep="{config.timestep}" solver="Newton" iterations="{config.iterations}" '
             f'ls_iterations="{2 * config.iterations}"/>\n'
@@ -416,6 +424,13 @@ def make_labeller(config: PhysicsConfig = PhysicsConfig()):
         return jax.vmap(simulate)(eps)
 
     return label
+
+
+def drop_flagged(out: Outcome) -> tuple[Outcome, int]:
+    """The episodes of a batch (flattened, numpy) that got a label, and how many flagged ones were dropped."""
+    o = jax.tree.map(lambda a: np.asarray(a).reshape((-1,) + np.shape(a)[np.ndim(out.flagged):]), out)
+    keep = ~o.flagged
+    return jax.tree.map(lambda a: a[keep], o), int((~keep).sum())
 
 
 # ----------------------------------------------------------------------------------------------

@@ -80,6 +80,8 @@ def test_wall_blocks_and_overlap_is_flagged(mjx_outcomes):
     assert not out.flagged[wall] and not out.traversable[wall]
     assert 0.2 < out.displacement[wall] < 0.3  # it stops at the wall, 0.275 m ahead
     assert out.flagged[overlap] and not out.traversable[overlap]
+    kept, dropped = ph.drop_flagged(out)
+    assert dropped == int(out.flagged.sum()) >= 1 and len(kept.traversable) == len(out.flagged) - dropped
 
 
 def test_mjx_matches_c_mj_step(mjx_outcomes):

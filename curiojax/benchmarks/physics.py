@@ -45,6 +45,7 @@ def _timed(fn, arg, repeats):
 
 def label_stats(eps: ph.Episode, out: ph.Outcome, config: ph.PhysicsConfig) -> dict:
     e, o = jax.tree.map(np.asarray, eps), jax.tree.map(np.asarray, out)
+    _, dropped = ph.drop_flagged(out)
     n_act = len(config.angles_deg)
     action = np.arange(e.turn.shape[0]) % n_act
     ok = ~o.flagged
@@ -54,7 +55,7 @@ def label_stats(eps: ph.Episode, out: ph.Outcome, config: ph.PhysicsConfig) -> d
     for k, name in enumerate(sc.KIND_NAMES):
         m = ok & o.contact & e.active[:, 0] & (e.kind[:, 0] == k)
         per_kind[name] = {"episodes": int(m.sum()), "traversable": float(o.traversable[m].mean()) if m.any() else None}
-    return {"episodes": int(len(o.flagged)), "flagged": int(o.flagged.sum()), "flagged_share": float(o.flagged.mean()),
+    return {"episodes": int(len(o.flagged)), "flagged_dropped": dropped, "flagged_share": float(o.flagged.mean()),
             "traversable_rate": float(o.traversable[ok].mean()), "contact_rate": float(o.contact[ok].mean()),
             "per_action": per_action, "per_kind_nearest_touched": per_kind}
 
