@@ -274,8 +274,10 @@ def _one_ordering(data: LearnData, XT_test: jax.Array, cfg: GridConfig, key: jax
 
         def score(args):
             Zp, Zt, y, y_test, snaps = args
-            w, b = learner.primal(snaps, y, Zp.T)
-            f = jnp.dot(w, Zt, precision=jax.lax.Precision.HIGH) + b[:, None]   # (runs * Q, n_test)
+            # learner.primal with the pool's features as rows: contracting over n, no transposed copy.
+            sa = snaps * (2.0 * y.astype(jnp.float32) - 1.0)
+            w = jax.lax.dot_general(sa, Zp, (((1,), (1,)), ((), ())), precision=jax.lax.Precision.HIGHEST)
+            f = jnp.dot(w, Zt, precision=jax.lax.Precision.HIGH) + sa.sum(-1)[:, None]   # (runs * Q, n_test)
             return jnp.mean((f > 0) == (y_test[None] == 1), axis=1)
 
         snaps = res.snapshots[:, jnp.asarray(ci)].reshape(n_actions, len(ci) * n_q, n)
