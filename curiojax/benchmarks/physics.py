@@ -87,6 +87,8 @@ def main(args) -> int:
         result["rows"].append(row)
         print(json.dumps(row))
         stats_eps, stats_out = eps, out
+        if sec > 120:  # the next batch would run past the device's 10-minute command limit
+            break
     # where the time goes: the collision stage alone, as many times as the episodes' steps
     from mujoco import mjx
     import mujoco
