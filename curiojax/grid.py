@@ -7,10 +7,15 @@ features are standardised with the bootstrap set's mean and standard deviation (
 there is below 1e-6 is centred only), and the SVM of `curiojax.learner` is trained on it and then run
 over the rest of the ordering under each setting with that n_bootstrap. The models kept at the
 checkpoints (`GridConfig.checkpoints`: every `curve_every` interactions and the `report_at` counts) are
-scored on the test set at the end, in one batched product per setting.
+scored on the test set at the end, in one product per action and n_bootstrap for all its settings.
 
-Memory: per ordering and action, each distinct n_bootstrap holds the pool's selected features (n, m),
-the test set's (n_test, m) and the kernel (n, n), float32; `orderings_per_chunk` orderings are run at
+Settings equal in (rule, n_bootstrap, tau) are run once (`distinct_cells`). The features are kept as
+rows, (m, n): selecting them copies whole rows. The (action, n_bootstrap) pairs are prepared one after
+the other, so that on a CPU each Gram matrix is one unbatched product (a batched one runs far slower
+there); an accelerator still batches each over the orderings of a chunk.
+
+Memory: per ordering and action, each distinct n_bootstrap holds the pool's selected features (m, n),
+the test set's (m, n_test) and the kernel (n, n), float32; `orderings_per_chunk` orderings are run at
 a time (default: as many as fit `memory_budget()`), the chunks one after the other inside the `jit`.
 """
 from __future__ import annotations
@@ -243,7 +248,7 @@ def _one_ordering(data: LearnData, XT_test: jax.Array, cfg: GridConfig, key: jax
         K = jax.lax.dot_general(Zp, Zp, (((0,), (0,)), ((), ())), precision=jax.lax.Precision.HIGH) + 1.0
         return Zp, (XT_test[idx] - mu[:, None]) / sd, K
 
-    # One pair at a time, not vmapped: XLA CPU runs a batched dot at ~40% of an unbatched one's speed.
+    # One pair at a time, not vmapped: XLA CPU ran a batched Gram at ~40% of an unbatched one's speed.
     pairs = (jnp.swapaxes(top, 0, 1).reshape(-1, cfg.n_select),
              jnp.broadcast_to(boot_mask, (n_actions,) + boot_mask.shape).reshape(-1, nb_max))
     Zp, Zt, K = jax.tree.map(lambda x: x.reshape((n_actions, len(sizes)) + x.shape[1:]),

@@ -101,7 +101,8 @@ class SVMConfig:
 class StreamResult:
     """One run over the stream, with Q checkpoints.
 
-    snapshots: (Q, n) float32 alpha at each checkpoint. reached: (Q,) bool the checkpoint's interaction
+    snapshots: (Q, n) float32 alpha at each checkpoint (rebuilt after the loop from the logged changes:
+    the running alpha up to float rounding). reached: (Q,) bool the checkpoint's interaction
     happened (else the snapshot is the final model). consumed: (Q,) int32 candidates used by then,
     bootstrap included (final count if not reached). interactions, candidates: () int32 totals at the end.
     final: the state at the end of the stream.
