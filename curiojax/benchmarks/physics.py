@@ -89,7 +89,13 @@ def main(args) -> int:
         stats_eps, stats_out = eps, out
         if sec > 120:  # the next batch would run past the device's 10-minute command limit
             break
-    # where the time goes: the collision stage alone, as many times as the episodes' steps
+    tag = args.tag or ("gpu" if on_gpu else "cpu")
+    path = os.path.join(args.out_dir, f"physics-{tag}.json")
+    if stats_out is not None:
+        result["labels"] = label_stats(stats_eps, stats_out, config)
+        print(json.dumps(result["labels"]))
+    write_text_atomic(path, json.dumps(result, indent=1))  # the rows are kept if the breakdown fails
+    # where the time goes: the collision stage alone against a whole step
     from mujoco import mjx
     import mujoco
     mj = mujoco.MjModel.from_xml_string(ph.episode_mjcf(None, config))
@@ -109,10 +115,6 @@ def main(args) -> int:
                                 "contact_candidates": int(d._impl.contact.dist.shape[-1]),
                                 "note": "template model, every slot parked: the collision share at rest"}
     print(json.dumps(result["step_breakdown"]))
-    if stats_out is not None:
-        result["labels"] = label_stats(stats_eps, stats_out, config)
-        print(json.dumps(result["labels"]))
-    tag = args.tag or ("gpu" if on_gpu else "cpu")
-    path = write_text_atomic(os.path.join(args.out_dir, f"physics-{tag}.json"), json.dumps(result, indent=1))
+    write_text_atomic(path, json.dumps(result, indent=1))
     print(f"wrote {path}")
     return 0
