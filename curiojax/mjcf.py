@@ -6,16 +6,16 @@ cylinders as convex meshes where MJX needs them).
 """
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 
-from curiojax.scene import BOX, SPHERE, Scene
+from curiojax.scene import BOX, SPHERE, Scene, centre, rotation
 
 WALL_THICKNESS = 0.1
 
 
 def _quat(rot: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) of a rotation matrix."""
-    import mujoco
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, np.asarray(rot, np.float64).reshape(9))
     return q
@@ -30,7 +30,6 @@ def cylinder_mesh_vertices(segments: int = 32) -> np.ndarray:
 
 def scene_to_mjcf(scene: Scene, cylinders_as_mesh: bool = False, mesh_segments: int = 32) -> str:
     """MJCF XML of one (unbatched) scene; objects are static geoms named obj<i> (i = slot index)."""
-    from curiojax.scene import centre, rotation
     kind = np.asarray(scene.kind)
     size = np.asarray(scene.size, np.float64)
     valid = np.asarray(scene.valid)
@@ -64,7 +63,6 @@ def scene_to_mjcf(scene: Scene, cylinders_as_mesh: bool = False, mesh_segments: 
 
 def reference_ranges(scene: Scene, origin: np.ndarray, dirs: np.ndarray, max_range: float) -> np.ndarray:
     """Ranges (...) from MuJoCo's C `mj_multiRay` for unit directions dirs (..., 3) from origin (3,)."""
-    import mujoco
     model = mujoco.MjModel.from_xml_string(scene_to_mjcf(scene))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)

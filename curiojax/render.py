@@ -3,6 +3,7 @@ feature channel. Drawing only; every number comes from the functional API."""
 from __future__ import annotations
 
 import dataclasses
+import io
 import math
 
 import jax
@@ -125,7 +126,6 @@ def scan_command(args) -> int:
         image = downscale(ranges, scanner.downscale)
         feats = np.asarray(features(image, scanner, feature_cfg))
         fig = scan_figure(scene, pose, np.asarray(image), feats, args.channel, scanner, feature_cfg)
-        import io
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=110)
         write_bytes_atomic(args.out, buf.getvalue())

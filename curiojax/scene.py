@@ -28,6 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from curiojax.io import write_text_atomic
+
 BOX, SPHERE, CYLINDER, LYING_CYLINDER = 0, 1, 2, 3
 KIND_NAMES = ("box", "sphere", "upright cylinder", "lying cylinder")
 
@@ -342,7 +344,6 @@ def load_scene(path: str | Path, n_slots: int | None = None) -> Scene:
 
 def save_scene(scene: Scene, path: str | Path) -> None:
     """Writes one Scene as a JSON scene file, atomically."""
-    from curiojax.io import write_text_atomic
     write_text_atomic(path, json.dumps(scene_to_dict(scene), indent=1))
 
 

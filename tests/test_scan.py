@@ -167,11 +167,9 @@ def test_grazing_along_box_top_and_side():
     scene = hand_scene([{"kind": "box", "size": [0.3, 0.3, 0.3], "xy": [1.0, 0.0], "yaw": 0.0}])
     origin = np.array([0.0, 0.0, 0.3001])
     rays = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, -1e-3], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-    side = np.array([0.0, 0.1501, 0.2])
     rays[2] = np.array([1.0, 0.1501, 0.2]) - origin
     rays[3] = np.array([1.0, 0.1499, 0.2]) - origin
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    del side
     ours = np.asarray(sn.cast_rays(scene, jnp.asarray(origin, jnp.float32), jnp.asarray(rays, jnp.float32), 8.0))
     ref = reference_ranges(scene, origin, rays, 8.0)
     assert np.all(np.abs(ours - ref) < TOL)
