@@ -26,6 +26,46 @@ def _bench(args: argparse.Namespace) -> int:
     return module.main(args)
 
 
+def _default_out(cfg) -> str:
+    return f"results/{cfg.name}"
+
+
+def _sweep_and_report(args: argparse.Namespace, report_too: bool) -> int:
+    from curiojax import config, sweep
+    cfg = config.load(args.config)
+    out = args.out or _default_out(cfg)
+    dataset = getattr(args, "dataset", None)
+    prepared = sweep.user_data(cfg, dataset, out) if dataset else sweep.sweep_data(cfg, out, args.cache)
+    sweep.run_sweep(cfg, prepared.data, out, data_id=prepared.data_id, label_stats=prepared.label_stats,
+                    timings=dict(data_s=prepared.seconds))
+    if report_too:
+        from curiojax import report
+        report.make_report(out)
+    print(out)
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    return _sweep_and_report(args, report_too=True)
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    return _sweep_and_report(args, report_too=False)
+
+
+def _data(args: argparse.Namespace) -> int:
+    from curiojax import config, sweep
+    print(sweep.build_data(config.load(args.config), args.cache))
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from curiojax import report
+    for path in report.make_report(args.dir):
+        print(path)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="curiojax", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -56,6 +96,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     p.add_argument("--tag", default=None, help="suffix of the JSON file name (default: the device kind)")
     p.set_defaults(func=_bench)
+
+    p = sub.add_parser("run", help="a sweep file end to end: data, sweep, report (see README: Sweep files)")
+    p.add_argument("config", help="sweep TOML file, e.g. sweeps/quick.toml")
+    p.add_argument("--out", help="results folder (default: results/<config stem>)")
+    p.add_argument("--cache", default="results/cache", help="dataset cache folder")
+    p.set_defaults(func=_run)
+
+    p = sub.add_parser("data", help="build (or find in the cache) the dataset of a sweep file's [data]")
+    p.add_argument("config", help="sweep TOML file")
+    p.add_argument("--cache", default="results/cache", help="dataset cache folder")
+    p.set_defaults(func=_data)
+
+    p = sub.add_parser("sweep", help="run a sweep file's [learn] grid; writes results.csv and curves.csv")
+    p.add_argument("config", help="sweep TOML file")
+    p.add_argument("--dataset", help="your own npz: X_train (n, d), y_train (n,) in {0, 1}, X_test, y_test; "
+                   "[data] is then ignored")
+    p.add_argument("--out", help="results folder (default: results/<config stem>)")
+    p.add_argument("--cache", default="results/cache", help="dataset cache folder (without --dataset)")
+    p.set_defaults(func=_sweep)
+
+    p = sub.add_parser("report", help="figures and report.md of a results folder")
+    p.add_argument("dir", help="results folder written by `curiojax sweep` or `curiojax run`")
+    p.set_defaults(func=_report)
     return parser
 
 
@@ -65,8 +128,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except ConfigError as e:
-        print(f"curiojax {args.command}: error: {e}", file=sys.stderr)
+        print(f"curiojax {args.command}: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        # Finished parts are on disk (written atomically); the same command picks up from there.
+        print(f"curiojax {args.command}: interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

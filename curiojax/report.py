@@ -1,0 +1,290 @@
+"""Reports of a results folder: the paper's box-and-whisker figures, learning curves and report.md.
+
+Reads results.csv and curves.csv (and ceiling.csv, label_stats.json, meta.json, config.json when there)
+and writes, atomically:
+
+    fig5.png     Fig. 5 of the paper: rule "curious" at tau = 0.5, one group per n_bootstrap
+    fig6.png     Fig. 6: rule "curious" at n_bootstrap = 50, one group per tau (inf drawn as "none")
+    rules.png    the rules side by side at one n_bootstrap (when "random" or "lasvm" cells are present)
+    curves.png   learning curves: median and interquartile band of the test accuracy against interactions
+    report.md    tables of medians and IQRs, the ceiling, the label statistics
+
+Each box figure has one box per checkpoint in every group (the paper: the 100th, 250th and 400th
+interaction), each box over the orderings, and one panel per action after a first panel pooled over
+the actions: there a sample is one ordering's accuracy averaged over the actions, so the box is still
+over the orderings. A figure is drawn only when its settings are present (at least two groups).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from curiojax.io import write_bytes_atomic, write_text_atomic
+from curiojax.scene import ConfigError
+
+FIG5_TAU = 0.5       # the paper's Fig. 5 varies n_bootstrap at this tau
+FIG6_NB = 50         # and Fig. 6 varies tau at this n_bootstrap
+Cell = tuple[str, float, int]  # (rule, tau, n_bootstrap)
+
+
+class Table:
+    """A long table pivoted to arrays. cells: sorted (rule, tau, n_bootstrap); actions, orderings, at:
+    the sorted values of those columns ('at' = checkpoint or interactions). acc: (C, A, O, Q) accuracy;
+    used: (C, A, O, Q) candidates used (NaN where the file has no such column); reached: (C, A, O, Q)."""
+
+    def __init__(self, path: Path, at: str):
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        if not rows:
+            raise ConfigError(f"{path} has no rows")
+        key = lambda r: (r["rule"], float(r["tau"]), int(r["n_bootstrap"]))
+        self.cells: list[Cell] = sorted({key(r) for r in rows}, key=_cell_order)
+        self.actions = sorted({int(r["action"]) for r in rows})
+        self.orderings = sorted({int(r["ordering"]) for r in rows})
+        self.at = sorted({int(r[at]) for r in rows})
+        ci = {c: i for i, c in enumerate(self.cells)}
+        ai = {a: i for i, a in enumerate(self.actions)}
+        oi = {o: i for i, o in enumerate(self.orderings)}
+        qi = {q: i for i, q in enumerate(self.at)}
+        shape = (len(self.cells), len(self.actions), len(self.orderings), len(self.at))
+        self.acc, self.used, self.reached = np.full(shape, np.nan), np.full(shape, np.nan), np.zeros(shape, bool)
+        for r in rows:
+            i = (ci[key(r)], ai[int(r["action"])], oi[int(r["ordering"])], qi[int(r[at])])
+            self.acc[i] = float(r["accuracy"])
+            self.reached[i] = r["reached"] == "1"
+            if "candidates_used" in r:
+                self.used[i] = float(r["candidates_used"])
+
+    def pooled(self) -> np.ndarray:
+        """(C, O, Q): each ordering's accuracy averaged over the actions."""
+        return self.acc.mean(axis=1)
+
+
+def _cell_order(c: Cell):
+    return ({"curious": 0, "random": 1, "lasvm": 2}.get(c[0], 3), c[2], c[1])
+
+
+def tau_label(t: float) -> str:
+    return "none" if math.isinf(t) else f"{t:g}"
+
+
+def cell_label(c: Cell) -> str:
+    rule, tau, nb = c
+    return f"curious nb={nb} τ={tau_label(tau)}" if rule == "curious" else f"{rule} nb={nb}"
+
+
+def figure_groups(cells: list[Cell]) -> dict[str, tuple[str, list[tuple[str, Cell]]]]:
+    """The box figures whose settings are present: name -> (title, [(group label, cell)])."""
+    out = {}
+    fig5 = sorted((c for c in cells if c[0] == "curious" and c[1] == FIG5_TAU), key=lambda c: c[2])
+    if len(fig5) >= 2:
+        out["fig5"] = (f"Fig. 5: bootstrap size (curious, τ = {FIG5_TAU:g})", [(f"{c[2]}", c) for c in fig5])
+    fig6 = sorted((c for c in cells if c[0] == "curious" and c[2] == FIG6_NB), key=lambda c: c[1])
+    if len(fig6) >= 2:
+        out["fig6"] = (f"Fig. 6: curiosity threshold τ (curious, n_bootstrap = {FIG6_NB})",
+                       [(tau_label(c[1]), c) for c in fig6])
+    others = [c for c in cells if c[0] != "curious"]
+    if others:
+        nbs = [c[2] for c in others]
+        nb = FIG6_NB if FIG6_NB in nbs else nbs[0]
+        group = [c for c in cells if c[2] == nb and (c[0] != "curious" or c[1] in (FIG5_TAU, math.inf))]
+        if len(group) >= 2:
+            out["rules"] = (f"Selection rules (n_bootstrap = {nb})",
+                            [(cell_label(c).replace(f" nb={nb}", ""), c) for c in group])
+    return out
+
+
+def _panels(n_actions: int):
+    # A bare Figure (Agg canvas), not pyplot: no global backend or figure registry to touch.
+    from matplotlib.figure import Figure
+    n = n_actions + 1 if n_actions > 1 else 1
+    cols = min(n, 4)
+    rows = -(-n // cols)
+    fig = Figure(figsize=(4.2 * cols, 3.4 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False, sharey=True)
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    return fig, axes.ravel()[:n]
+
+
+def _panel_data(t: Table, x: np.ndarray):
+    """[(title, (C, O, Q) values)]: pooled first (when several actions), then each action."""
+    if len(t.actions) == 1:
+        return [(f"action {t.actions[0]}", x[:, 0])]
+    return [("all actions (mean)", x.mean(axis=1))] + [(f"action {a}", x[:, i]) for i, a in enumerate(t.actions)]
+
+
+def _save(fig, path: Path) -> None:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    write_bytes_atomic(path, buf.getvalue())
+
+
+def box_figure(t: Table, title: str, groups: list[tuple[str, Cell]], xlabel: str, path: Path) -> None:
+    """One group per cell, one box per checkpoint in the group, each box over the orderings."""
+    from matplotlib import colormaps
+    from matplotlib.patches import Rectangle
+    ci = {c: i for i, c in enumerate(t.cells)}
+    q = len(t.at)
+    colours = colormaps["viridis"](np.linspace(0.15, 0.85, q))
+    fig, axes = _panels(len(t.actions))
+    width = 0.8 / q
+    for ax, (name, x) in zip(axes, _panel_data(t, t.acc)):
+        for j in range(q):
+            pos = np.arange(len(groups)) + (j - (q - 1) / 2) * width
+            b = ax.boxplot([x[ci[c], :, j] for _, c in groups], positions=pos, widths=width * 0.9,
+                           patch_artist=True, manage_ticks=False, medianprops=dict(color="k"))
+            for patch in b["boxes"]:
+                patch.set_facecolor(colours[j])
+        ax.set_xticks(np.arange(len(groups)), [g for g, _ in groups], fontsize=8)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel(xlabel, fontsize=8)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_ylabel("test accuracy")
+    handles = [Rectangle((0, 0), 1, 1, color=colours[j]) for j in range(q)]
+    fig.legend(handles, [f"{c}th interaction" for c in t.at], loc="upper right", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0, 0.9, 0.95))
+    _save(fig, path)
+
+
+def curve_figure(t: Table, path: Path) -> None:
+    """Median and interquartile band over the orderings against interactions, one line per cell."""
+    from matplotlib import colormaps
+    colours = colormaps["tab20"](np.linspace(0, 1, max(len(t.cells), 2)))
+    fig, axes = _panels(len(t.actions))
+    for ax, (name, x) in zip(axes, _panel_data(t, t.acc)):
+        for i, c in enumerate(t.cells):
+            lo, med, hi = np.percentile(x[i], [25, 50, 75], axis=0)
+            ax.plot(t.at, med, color=colours[i], lw=1.2, label=cell_label(c))
+            ax.fill_between(t.at, lo, hi, color=colours[i], alpha=0.15, lw=0)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("interactions", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("test accuracy")
+    h, lab = axes[0].get_legend_handles_labels()
+    fig.legend(h, lab, loc="center right", fontsize=7)
+    fig.suptitle("Learning curves: median and interquartile range over the orderings")
+    fig.tight_layout(rect=(0, 0, 0.82, 0.95))
+    _save(fig, path)
+
+
+def _md_table(header: list[str], rows: list[list]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(v) for v in r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _miq(v: np.ndarray) -> str:
+    """'median [q1, q3]' of accuracies, in percent."""
+    q1, med, q3 = np.percentile(v, [25, 50, 75]) * 100
+    return f"{med:.1f} [{q1:.1f}, {q3:.1f}]"
+
+
+def _label_stats_md(stats: dict) -> str:
+    """Any JSON dict of label statistics: scalars as a list, dicts and lists as tables."""
+    out, scalars = [], []
+    for k, v in stats.items():
+        if isinstance(v, dict) and v and all(isinstance(x, dict) for x in v.values()):
+            cols = sorted({c for x in v.values() for c in x})
+            out.append(f"**{k}**\n\n" + _md_table([""] + cols, [[r] + [_fmt(x.get(c, "")) for c in cols]
+                                                                 for r, x in v.items()]))
+        elif isinstance(v, dict):
+            out.append(f"**{k}**\n\n" + _md_table(["", "value"], [[r, _fmt(x)] for r, x in v.items()]))
+        elif isinstance(v, list):
+            out.append(f"**{k}**\n\n" + _md_table(["index", "value"], [[i, _fmt(x)] for i, x in enumerate(v)]))
+        else:
+            scalars.append(f"- {k}: {_fmt(v)}")
+    return "\n".join(scalars) + ("\n\n" if scalars else "") + "\n".join(out)
+
+
+def _fmt(x) -> str:
+    if isinstance(x, float):
+        return f"{x:.4g}"
+    if isinstance(x, list):
+        return ", ".join(_fmt(v) for v in x)
+    return str(x)
+
+
+def make_report(out_dir: str | Path) -> list[Path]:
+    """Write the figures and report.md of a results folder; returns the files written."""
+    out = Path(out_dir)
+    if not (out / "results.csv").exists():
+        raise ConfigError(f"{out} holds no results.csv (run `curiojax sweep` or `curiojax run` first)")
+    res = Table(out / "results.csv", "checkpoint")
+    curves = Table(out / "curves.csv", "interactions") if (out / "curves.csv").exists() else None
+    written = []
+    figs = figure_groups(res.cells)
+    xlabels = dict(fig5="n_bootstrap", fig6="τ", rules="rule")
+    for name, (title, groups) in figs.items():
+        box_figure(res, title, groups, xlabels[name], out / f"{name}.png")
+        written.append(out / f"{name}.png")
+    if curves is not None:
+        curve_figure(curves, out / "curves.png")
+        written.append(out / "curves.png")
+
+    md = [f"# Sweep report: {out.name}\n"]
+    meta = _read_json(out / "meta.json")
+    conf = _read_json(out / "config.json")
+    if conf:
+        md.append(f"Configuration hash `{conf.get('hash')}`, data `{conf.get('data_id')}` (config.toml holds the file).")
+    if meta:
+        d, dev, tm = meta.get("data", {}), meta.get("device", {}), meta.get("timings", {})
+        md.append(f"Data: {d.get('train')} training candidates, {d.get('test')} test samples, {d.get('features')} "
+                  f"features, {d.get('actions')} actions; m = {meta.get('grid', {}).get('m')}. "
+                  f"Device: {dev.get('device_kind')} ({dev.get('platform')}). Grid time: "
+                  f"{sum(v for k, v in tm.get('parts_s', {}).items() if k.startswith('action')):.1f} s over the parts.")
+    md.append(f"\nAccuracies in percent, as median [first quartile, third quartile] over the {len(res.orderings)} "
+              f"orderings; pooled values first average each ordering over the {len(res.actions)} action(s).\n")
+
+    pooled = res.pooled()
+    for name, (title, groups) in figs.items():
+        md.append(f"## {title}\n\n![{name}]({name}.png)\n")
+        ci = {c: i for i, c in enumerate(res.cells)}
+        md.append(_md_table([xlabels[name]] + [f"{c}th" for c in res.at],
+                            [[g] + [_miq(pooled[ci[c], :, j]) for j in range(len(res.at))] for g, c in groups]))
+    md.append("## All cells (pooled over actions)\n")
+    rows = []
+    for i, c in enumerate(res.cells):
+        used = np.nanmedian(res.used[i], axis=(0, 1))
+        rows.append([c[0], c[2], tau_label(c[1])] + [_miq(pooled[i, :, j]) for j in range(len(res.at))]
+                    + [" / ".join(f"{u:.0f}" for u in used), f"{res.reached[i].mean():.2f}"])
+    md.append(_md_table(["rule", "n_bootstrap", "τ"] + [f"{c}th" for c in res.at]
+                        + ["candidates used (median)", "reached"], rows))
+    if len(res.actions) > 1:
+        j = len(res.at) - 1
+        md.append(f"\n## Per action, {res.at[j]}th interaction (median [IQR])\n")
+        md.append(_md_table(["cell"] + [f"action {a}" for a in res.actions],
+                            [[cell_label(c)] + [_miq(res.acc[i, k, :, j]) for k in range(len(res.actions))]
+                             for i, c in enumerate(res.cells)]))
+    if (out / "ceiling.csv").exists():
+        with open(out / "ceiling.csv", newline="") as f:
+            ceil = list(csv.DictReader(f))
+        md.append("\n## Ceiling: batch linear SVM on all training candidates\n")
+        md.append("ReliefF on the whole pool picks the top-m features, and the learner's dual solver is run to "
+                  "convergence on every candidate (see `curiojax.sweep.batch_ceiling`).\n")
+        md.append(_md_table(["action", "test accuracy (%)", "train accuracy (%)", "features", "candidates", "converged"],
+                            [[r["action"], f"{100 * float(r['accuracy']):.1f}", f"{100 * float(r['train_accuracy']):.1f}",
+                              r["features"], r["candidates"], "yes" if r["converged"] == "1" else "no"] for r in ceil]))
+        md.append(f"\nMean over actions: {100 * np.mean([float(r['accuracy']) for r in ceil]):.1f}%.\n")
+    stats = _read_json(out / "label_stats.json")
+    if stats:
+        md.append("\n## Label statistics of the dataset\n")
+        md.append(_label_stats_md(stats))
+    md.append("\n## Figures\n")
+    md += [f"- [{p.name}]({p.name})" for p in written]
+    write_text_atomic(out / "report.md", "\n".join(md) + "\n")
+    written.append(out / "report.md")
+    return written
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None

@@ -1,0 +1,409 @@
+"""The sweep runner: a parsed sweep file and labelled data in, a results folder out.
+
+The results folder (every file written atomically with `curiojax.io`):
+
+    config.toml     the sweep file, verbatim
+    config.json     {"hash", "data_id", "config"}: the parsed configuration and the hash of its parts
+    meta.json       package versions, the device, timings (seconds per part)
+    results.csv     long format, one row per action x ordering x rule x tau x n_bootstrap x checkpoint
+    curves.csv      the learning curves: the same keys at every `curve_every` interactions (and checkpoints)
+    ceiling.csv     per action: the batch SVM on all training candidates (when learn.ceiling)
+    label_stats.json  the dataset's label statistics (when the runner built the data)
+    parts/          one npz per finished part: `<hash>-action<a>.npz`, `<hash>-ceiling.npz`
+
+Resume. The grid is run one action at a time (each a part; an action's results do not depend on the
+others, and every action uses the same orderings, as in `run_grid` on all actions at once), and a
+finished part is stored under parts/ keyed by the hash of the [learn] table and the data's identity.
+A rerun skips every part that is already there, so an interrupted run resumes at the first unfinished
+action, and the tables are built from the parts alone: the same whether or not the run was
+interrupted, and the same for the same configuration, data and seed. A results folder holding another
+configuration's hash is refused rather than mixed.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import hashlib
+import importlib.metadata
+import io
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from curiojax import config as cf
+from curiojax import learner, relief
+from curiojax.grid import LearnData, run_grid
+from curiojax.io import savez_atomic, write_text_atomic
+from curiojax.scene import ConfigError
+
+RESULT_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "checkpoint", "accuracy", "candidates_used",
+                  "reached")
+CURVE_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "interactions", "accuracy", "reached")
+CEILING_COLUMNS = ("action", "accuracy", "train_accuracy", "features", "candidates", "converged")
+PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax", "matplotlib", "curiojax")
+_PART_FIELDS = ("accuracy", "reached", "consumed", "interactions", "candidates", "selected")
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepRun:
+    """What a run did: its folder, its hash, and the parts computed now and those found finished."""
+
+    out_dir: Path
+    hash: str
+    computed: tuple[str, ...]
+    reused: tuple[str, ...]
+
+
+def data_fingerprint(data: LearnData) -> str:
+    """sha256 (16 hex digits) of the data's arrays: the data's identity when it has no name of its own."""
+    h = hashlib.sha256()
+    for a in (data.X_train, data.y_train, data.X_test, data.y_test):
+        a = np.ascontiguousarray(np.asarray(a))
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
+def file_fingerprint(path: str | Path) -> str:
+    """sha256 (16 hex digits) of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:16]
+
+
+def _stderr(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def check_out_dir(out_dir: str | Path, run_hash: str) -> None:
+    """Refuse a folder that holds the results of another configuration (or data)."""
+    p = Path(out_dir) / "config.json"
+    if p.exists():
+        try:
+            old = json.loads(p.read_text()).get("hash")
+        except (OSError, ValueError, AttributeError):
+            old = None
+        if old != run_hash:
+            raise ConfigError(f"{out_dir} holds the results of another configuration or dataset (hash {old}, "
+                              f"this one {run_hash}); choose another --out or remove it")
+
+
+def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: jax.Array | None = None, *,
+              data_id: str | None = None, label_stats: dict | None = None, timings: dict | None = None,
+              log: Callable[[str], None] | None = _stderr) -> SweepRun:
+    """Run (or resume) the sweep of `cfg.learn` on `data` and write the results folder `out_dir`.
+
+    data: A actions (the axis of y). key: the grid's PRNG key (default: key(learn.seed)); every action
+    uses it, so every action sees the same orderings. data_id: the data's identity for the parts' hash
+    (default: a hash of the arrays). label_stats: written as label_stats.json. timings: extra entries
+    for meta.json (e.g. the data step's seconds). Raises ConfigError, before writing anything, when the
+    configuration does not fit the data or the folder holds another configuration.
+    """
+    t_start = time.perf_counter()
+    log = log or (lambda msg: None)
+    learn = cfg.learn
+    n, d = data.X_train.shape
+    n_actions = data.y_train.shape[0]
+    cf.check_fits(learn, n, n_actions)
+    actions = tuple(range(n_actions)) if learn.actions is None else learn.actions
+    gcfg = learn.grid(d)
+    gcfg.validate(_action_data(data, actions[0]))
+    key = jax.random.key(learn.seed) if key is None else key
+    data_id = data_fingerprint(data) if data_id is None else data_id
+    run_hash = cf.learn_hash(cfg, data_id)
+    out = Path(out_dir)
+    check_out_dir(out, run_hash)
+
+    write_text_atomic(out / "config.toml", cfg.text)
+    write_text_atomic(out / "config.json", json.dumps(dict(hash=run_hash, data_id=data_id, config=cfg.to_dict()),
+                                                      indent=1) + "\n")
+    parts, seconds, computed, reused = {}, {}, [], []
+    for a in actions:
+        name = f"action{a}"
+        path = out / "parts" / f"{run_hash}-{name}.npz"
+        part = _load_part(path, run_hash)
+        if part is None:
+            t0 = time.perf_counter()
+            res = jax.block_until_ready(run_grid(_action_data(data, a), gcfg, key))
+            part = {f: np.asarray(getattr(res, f))[0] for f in _PART_FIELDS}
+            part["seconds"] = np.float64(time.perf_counter() - t0)
+            savez_atomic(path, hash=np.str_(run_hash), **part)
+            computed.append(name)
+            log(f"{name}: {len(gcfg.settings)} cells x {gcfg.n_orderings} orderings in {float(part['seconds']):.1f} s")
+        else:
+            reused.append(name)
+        parts[a] = part
+        seconds[name] = float(part["seconds"])
+
+    ceiling = None
+    if learn.ceiling:
+        path = out / "parts" / f"{run_hash}-ceiling.npz"
+        ceiling = _load_part(path, run_hash)
+        if ceiling is None:
+            t0 = time.perf_counter()
+            ceiling = batch_ceiling(data, actions, gcfg.n_select, learn.neighbours, learn.svm())
+            ceiling["seconds"] = np.float64(time.perf_counter() - t0)
+            savez_atomic(path, hash=np.str_(run_hash), **ceiling)
+            computed.append("ceiling")
+            log(f"ceiling: batch SVM on all {n} candidates in {float(ceiling['seconds']):.1f} s")
+        else:
+            reused.append("ceiling")
+        seconds["ceiling"] = float(ceiling["seconds"])
+
+    results, curves = tables(parts, gcfg.settings, gcfg.checkpoints, gcfg.report_at)
+    write_text_atomic(out / "results.csv", results)
+    write_text_atomic(out / "curves.csv", curves)
+    if ceiling is not None:
+        write_text_atomic(out / "ceiling.csv", ceiling_table(ceiling, actions, n))
+    if label_stats is not None:
+        write_text_atomic(out / "label_stats.json", json.dumps(label_stats, indent=1, default=_json_default) + "\n")
+    first = [seconds[c] for c in computed if c.startswith("action")]
+    timing = dict(timings or {}, parts_s=seconds, computed=computed, reused=reused,
+                  sweep_s=time.perf_counter() - t_start)
+    if len(first) >= 2:
+        # The first computed part also compiled the grid; the others reuse it (same shapes).
+        timing["compile_estimate_s"] = first[0] - float(np.median(first[1:]))
+    meta = dict(hash=run_hash, packages=package_versions(), device=device_info(), timings=timing,
+                data=dict(train=n, test=int(data.X_test.shape[0]), features=d, actions=n_actions),
+                grid=dict(cells=len(gcfg.settings), orderings=gcfg.n_orderings, m=gcfg.n_select,
+                          checkpoints=list(gcfg.checkpoints)))
+    write_text_atomic(out / "meta.json", json.dumps(meta, indent=1, default=_json_default) + "\n")
+    return SweepRun(out, run_hash, tuple(computed), tuple(reused))
+
+
+# ----------------------------------------------------------------------------------------------
+# The data of a sweep: built from [data] by `curiojax.dataset`, or a user's npz.
+
+@dataclasses.dataclass(frozen=True)
+class Prepared:
+    """Data ready for `run_sweep`: the arrays, their identity (for the parts' hash), the dataset's label
+    statistics (None for a user's file) and the seconds it took to get them."""
+
+    data: LearnData
+    data_id: str
+    label_stats: dict | None
+    seconds: float
+
+
+def data_config(cfg: cf.SweepConfig):
+    """The DataConfig of [data]; its own validation errors are named under data."""
+    from curiojax import dataset  # lazy: pulls in the physics (MuJoCo, MJX)
+    try:
+        return dataset.DataConfig(**cfg.data_kwargs)
+    except ConfigError as e:
+        msg = str(e)
+        raise ConfigError(msg if msg.startswith("data.") else f"data.{msg}") from None
+
+
+def build_data(cfg: cf.SweepConfig, cache_dir: str | Path = "results/cache") -> Path:
+    """Build [data]'s dataset (or find it in the cache, by its configuration hash); its npz path."""
+    from curiojax import dataset
+    return dataset.build_dataset(data_config(cfg), cache_dir=cache_dir, progress=True)
+
+
+def sweep_data(cfg: cf.SweepConfig, out_dir: str | Path, cache_dir: str | Path = "results/cache") -> Prepared:
+    """The dataset of [data], built or loaded from the cache, after every check that needs no data
+    (so that a bad file or a folder of another configuration fails before any data is drawn)."""
+    from curiojax import dataset
+    dcfg = data_config(cfg)
+    n_actions = len(dcfg.physics.angles_deg)
+    cf.check_fits(cfg.learn, dcfg.train_poses, n_actions, "[data]")
+    data_id = f"dataset:{dataset.config_hash(dcfg)}"
+    check_out_dir(out_dir, cf.learn_hash(cfg, data_id))
+    t0 = time.perf_counter()
+    ds = dataset.load_dataset(dataset.build_dataset(dcfg, cache_dir=cache_dir, progress=True))
+    data = ds.learn_data()
+    return Prepared(data, data_id, dataset.label_stats(ds), time.perf_counter() - t0)
+
+
+def user_data(cfg: cf.SweepConfig, path: str | Path, out_dir: str | Path) -> Prepared:
+    """A user's npz (see `load_user_npz`); [data] is ignored."""
+    t0 = time.perf_counter()
+    data = load_user_npz(path)
+    cf.check_fits(cfg.learn, int(data.X_train.shape[0]), int(data.y_train.shape[0]), str(path))
+    data_id = f"file:{file_fingerprint(path)}"
+    check_out_dir(out_dir, cf.learn_hash(cfg, data_id))
+    return Prepared(data, data_id, None, time.perf_counter() - t0)
+
+
+USER_ARRAYS = ("X_train", "y_train", "X_test", "y_test")
+
+
+def load_user_npz(path: str | Path) -> LearnData:
+    """A user's dataset: an npz with X_train (n, d) and X_test (n_test, d) real numbers, y_train (n,) and
+    y_test (n_test,) labels in {0, 1} (1 = traversable; (A, n) and (A, n_test) for A actions also
+    work). No pickles. Every problem is a one-line ConfigError naming the array."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such file")
+    try:
+        z = np.load(path, allow_pickle=False)
+    except Exception as e:  # not an npy/npz at all
+        raise ConfigError(f"{path} is not an npz file ({' '.join(str(e).split())})") from None
+    if not hasattr(z, "files"):
+        raise ConfigError(f"{path} is a single .npy array; an npz with {', '.join(USER_ARRAYS)} is needed")
+    with z:
+        missing = [k for k in USER_ARRAYS if k not in z.files]
+        if missing:
+            raise ConfigError(f"{path} has no array {missing[0]} (needs {', '.join(USER_ARRAYS)}; it has "
+                              f"{', '.join(z.files) or 'none'})")
+        try:
+            arr = {k: z[k] for k in USER_ARRAYS}
+        except ValueError as e:  # an object array, which would need a pickle
+            raise ConfigError(f"{path} holds an array that is not plain numbers ({' '.join(str(e).split())})") from None
+    X, Xt, y, yt = arr["X_train"], arr["X_test"], arr["y_train"], arr["y_test"]
+    for name, a in (("X_train", X), ("X_test", Xt)):
+        _user_check(a.dtype.kind in "fiu", path, name, "real numbers", a.dtype)
+    _user_check(X.ndim == 2 and X.shape[0] >= 2 and X.shape[1] >= 1, path, "X_train", "of shape (n >= 2, d)", X.shape)
+    _user_check(Xt.ndim == 2 and Xt.shape[0] >= 1 and Xt.shape[1] == X.shape[1], path, "X_test",
+                f"of shape (n_test, {X.shape[1]})", Xt.shape)
+    _user_check(y.shape[-1:] == (X.shape[0],) and y.ndim in (1, 2), path, "y_train", f"of shape ({X.shape[0]},)",
+                y.shape)
+    _user_check(yt.shape[-1:] == (Xt.shape[0],) and yt.shape[:-1] == y.shape[:-1], path, "y_test",
+                f"of shape {y.shape[:-1] + (Xt.shape[0],)}", yt.shape)
+    for name, a in (("y_train", y), ("y_test", yt)):
+        ok = a.dtype.kind in "biuf" and bool(np.isin(a, (0, 1)).all())
+        _user_check(ok, path, name, "labels in {0, 1}", np.unique(a)[:5].tolist() if a.dtype.kind in "biuf" else a.dtype)
+    for name, a in (("X_train", X), ("X_test", Xt)):
+        _user_check(bool(np.isfinite(a).all()), path, name, "finite", "NaN or inf values")
+    return LearnData.create(X, y.astype(np.int32), Xt, yt.astype(np.int32))
+
+
+def _user_check(cond: bool, path: Path, name: str, allowed: str, value) -> None:
+    if not cond:
+        raise ConfigError(f"{path}: {name} must be {allowed} (got {value})")
+
+
+def _json_default(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"{type(x).__name__} is not JSON serialisable")
+
+
+def _action_data(data: LearnData, a: int) -> LearnData:
+    """The data of one action (A = 1); the features are shared, not copied."""
+    return LearnData(data.X_train, data.y_train[a:a + 1], data.X_test, data.y_test[a:a + 1])
+
+
+def _load_part(path: Path, run_hash: str) -> dict | None:
+    """A finished part, or None when it is absent, unreadable or of another hash (then it is redone)."""
+    if not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["hash"]) != run_hash:
+                return None
+            return {k: z[k] for k in z.files if k != "hash"}
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def package_versions() -> dict[str, str | None]:
+    out = {}
+    for p in PACKAGES:
+        try:
+            out[p] = importlib.metadata.version(p)
+        except importlib.metadata.PackageNotFoundError:
+            out[p] = None
+    out["python"] = sys.version.split()[0]
+    return out
+
+
+def device_info() -> dict:
+    dev = jax.devices()[0]
+    return dict(platform=dev.platform, device_kind=dev.device_kind, device_count=jax.device_count())
+
+
+def format_tau(t: float) -> str:
+    return "inf" if math.isinf(t) else f"{t:g}"
+
+
+def tables(parts: dict[int, dict], settings, checkpoints: tuple[int, ...], report_at: tuple[int, ...]) -> tuple[str, str]:
+    """results.csv and curves.csv text from the parts {action: arrays (O, S, Q) of GridResult fields}.
+
+    results: the `report_at` checkpoints; curves: every checkpoint (`GridConfig.checkpoints`).
+    accuracy: test accuracy (fraction); candidates_used: candidates of the pool consumed, bootstrap
+    included; reached: 1 when the checkpoint's interaction happened (else the final model was scored)."""
+    q_of = {c: i for i, c in enumerate(checkpoints)}
+    res, cur = io.StringIO(), io.StringIO()
+    wr, wc = csv.writer(res, lineterminator="\n"), csv.writer(cur, lineterminator="\n")
+    wr.writerow(RESULT_COLUMNS)
+    wc.writerow(CURVE_COLUMNS)
+    for a in sorted(parts):
+        p = parts[a]
+        acc, reached, consumed = p["accuracy"], p["reached"], p["consumed"]
+        for o in range(acc.shape[0]):
+            for si, s in enumerate(settings):
+                head = (a, o, s.rule, format_tau(s.tau), s.n_bootstrap)
+                for c in report_at:
+                    q = q_of[c]
+                    wr.writerow(head + (c, f"{acc[o, si, q]:.6f}", int(consumed[o, si, q]), int(reached[o, si, q])))
+                for c, q in q_of.items():
+                    wc.writerow(head + (c, f"{acc[o, si, q]:.6f}", int(reached[o, si, q])))
+    return res.getvalue(), cur.getvalue()
+
+
+def ceiling_table(ceiling: dict, actions: tuple[int, ...], n: int) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CEILING_COLUMNS)
+    for i, a in enumerate(actions):
+        w.writerow((a, f"{ceiling['accuracy'][i]:.6f}", f"{ceiling['train_accuracy'][i]:.6f}", int(ceiling["features"]),
+                    n, int(ceiling["converged"][i])))
+    return buf.getvalue()
+
+
+# ----------------------------------------------------------------------------------------------
+# The ceiling: the learner's pipeline with every training candidate labelled.
+
+def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm: learner.SVMConfig) -> dict:
+    """The batch linear SVM of each action trained on ALL n training candidates, scored on the test set.
+
+    The same pipeline as one cell of the grid with n_bootstrap = n: ReliefF (k neighbours) on the whole
+    pool picks the top-m features, standardised with the pool's mean and std, and the learner's dual
+    solver (`learner.bootstrap`: LinearSVC's hinge objective with C) is run to convergence
+    (max |projected gradient| < svm.tol, at most 100 n coordinate steps; `converged` says which).
+    Returns arrays over the actions: accuracy, train_accuracy (float32, fractions), converged (bool);
+    and features (m)."""
+    idx = jnp.asarray(actions)
+    n = data.X_train.shape[0]
+    svm = dataclasses.replace(svm, bootstrap_steps=max(svm.bootstrap_steps, 100 * n))
+    acc, train, conv = _ceiling(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx], m, k, svm)
+    return dict(accuracy=np.asarray(acc), train_accuracy=np.asarray(train), converged=np.asarray(conv),
+                features=np.int64(m))
+
+
+@functools.partial(jax.jit, static_argnames=("m", "k", "svm"))
+def _ceiling(X, Y, X_test, Y_test, m, k, svm):
+    """X: (n, d), Y: (A, n), X_test: (n_test, d), Y_test: (A, n_test)."""
+    n = X.shape[0]
+    # vmapped over y only: the sample-to-sample differences are shared by the actions.
+    tops = jax.vmap(lambda y: relief.top_features(relief.relieff_weights(X, y, None, k), m))(Y)
+
+    def one(args):
+        top, y, y_test = args
+        Z, Zt = X[:, top], X_test[:, top]
+        mu, sd = Z.mean(0), Z.std(0)
+        sd = jnp.where(sd > 1e-6, sd, 1.0)
+        Z, Zt = (Z - mu) / sd, (Zt - mu) / sd
+        state = learner.bootstrap(learner.Gram.of(Z), y, n, svm)
+        w, b = learner.primal(state.alpha, y, Z)
+        s = 2.0 * y.astype(jnp.float32) - 1.0
+        g = s * state.F - 1.0
+        pg = jnp.where(state.alpha <= 0, jnp.minimum(g, 0), jnp.where(state.alpha >= svm.C, jnp.maximum(g, 0), g))
+        test = jnp.mean(((Zt @ w + b) > 0) == (y_test == 1))
+        return test, jnp.mean(((Z @ w + b) > 0) == (y == 1)), jnp.max(jnp.abs(pg)) < svm.tol
+
+    return jax.lax.map(one, (tops, Y, Y_test))

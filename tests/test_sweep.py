@@ -1,0 +1,262 @@
+"""Sweep files, the sweep runner's results folder (resume, determinism), the reports and the CLI.
+
+Every sweep here has the same grid and data shapes (120 candidates, 60 test samples, 50 features),
+so that the grid compiles once for the whole file."""
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from curiojax import cli, config, report, sweep
+from curiojax.grid import LearnData, Setting
+from curiojax.scene import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+N, N_TEST, D = 120, 60, 50
+SMALL = """\
+[data]
+train_poses = 120
+test_poses = 60
+
+[learn]
+orderings = 2
+checkpoints = [20, 40, 60]
+curve_every = 10
+features = 20
+neighbours = 5
+seed = 3
+
+[[learn.grid]]
+tau = [0.5]
+n_bootstrap = [10, 50]
+
+[[learn.grid]]
+tau = [0.1, 0.5, "none"]
+n_bootstrap = [50]
+
+[[learn.grid]]
+rules = ["random"]
+n_bootstrap = [50]
+"""
+CELLS = [("curious", 10, 0.5), ("curious", 50, 0.5), ("curious", 50, 0.1), ("curious", 50, math.inf),
+         ("random", 50, math.inf)]
+
+
+def _arrays(n_actions: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(N + N_TEST, D)).astype(np.float32)
+    y = np.stack([X[:, 3 * a:3 * a + 3].sum(1) + 0.3 * rng.normal(size=N + N_TEST) > 0
+                  for a in range(n_actions)]).astype(np.int32)
+    return X[:N], y[:, :N], X[N:], y[:, N:]
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _run_cli(capsys, *argv) -> tuple[int, str]:
+    rc = cli.main([str(a) for a in argv])
+    return rc, capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def small_toml(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("cfg") / "small.toml"
+    p.write_text(SMALL)
+    return p
+
+
+@pytest.fixture(scope="module")
+def user_npz(tmp_path_factory) -> Path:
+    X, y, Xt, yt = _arrays(1)
+    p = tmp_path_factory.mktemp("data") / "mine.npz"
+    np.savez(p, X_train=X, y_train=y[0], X_test=Xt, y_test=yt[0])
+    return p
+
+
+@pytest.fixture(scope="module")
+def cli_sweep(small_toml, user_npz, tmp_path_factory) -> Path:
+    """`curiojax sweep small.toml --dataset mine.npz --out DIR`, then `curiojax report DIR`."""
+    out = tmp_path_factory.mktemp("cli") / "res"
+    assert cli.main(["sweep", str(small_toml), "--dataset", str(user_npz), "--out", str(out)]) == 0
+    assert cli.main(["report", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def two_actions() -> LearnData:
+    return LearnData.create(*_arrays(2))
+
+
+# ----------------------------------------------------------------------------------------------
+# Sweep files
+
+def test_sweep_files_parse_to_the_paper_cells():
+    fig5 = config.load(ROOT / "sweeps/fig5.toml").learn
+    assert fig5.settings == tuple(Setting("curious", nb, 0.5) for nb in (10, 25, 50, 100))
+    fig6 = config.load(ROOT / "sweeps/fig6.toml").learn
+    assert fig6.settings == tuple(Setting("curious", 50, t) for t in (0.05, 0.1, 0.5, 1.0, math.inf))
+    paper = config.load(ROOT / "sweeps/paper.toml")
+    # The union of both figures: their shared cell (tau 0.5, n_bootstrap 50) once, then LASVM.
+    assert paper.learn.settings == fig5.settings + fig6.settings[:2] + fig6.settings[3:] + (
+        Setting("lasvm", 50, math.inf),)
+    assert paper.data_kwargs["train_poses"] == 3000 and paper.data_kwargs["test_poses"] == 2000
+    assert paper.data_kwargs["objects"] == 100 and paper.learn.orderings == 10
+    assert paper.learn.checkpoints == (100, 250, 400) and paper.learn.features == 2500
+    quick = config.load(ROOT / "sweeps/quick.toml")
+    assert quick.learn.settings == paper.learn.settings       # the same protocol, smaller
+    assert max(s.n_bootstrap for s in quick.learn.settings) < quick.data_kwargs["train_poses"]
+
+
+def test_cells_of_rules_and_defaults():
+    cfg = config.parse('[learn]\ntau = [0.5, 1]\nn_bootstrap = [10, 20]\nrules = ["curious", "lasvm"]\n')
+    assert [(s.rule, s.n_bootstrap, s.tau) for s in cfg.learn.settings] == [
+        ("curious", 10, 0.5), ("curious", 20, 0.5), ("curious", 10, 1.0), ("curious", 20, 1.0),
+        ("lasvm", 10, math.inf), ("lasvm", 20, math.inf)]
+    g = cfg.learn.grid(n_features=7)
+    assert g.n_select == 7 and g.report_at == (100, 250, 400) and g.svm.C == 1.0   # m clipped to d
+    assert config.parse("").data_kwargs == config.DATA_DEFAULTS
+
+
+@pytest.mark.parametrize("body, key", [
+    ("[learn]\ntaus = [0.5]\n", "learn.taus"),                                   # unknown key
+    ("[lern]\n", "lern"),                                                         # unknown table
+    ("[data]\nwidth = 3\n", "data.width"),
+    ('[learn]\ntau = [0.1, 0.5, -1]\n', "learn.tau[2]"),                          # out of range
+    ('[learn]\ntau = [0.1, "big"]\n', "learn.tau[1]"),                            # wrong type
+    ("[learn]\norderings = 2.5\n", "learn.orderings"),
+    ("[learn]\norderings = 0\n", "learn.orderings"),
+    ("[learn]\nC = 0\n", "learn.C"),
+    ('[learn]\nrules = ["curious", "greedy"]\n', "learn.rules[1]"),
+    ("[learn]\ncheckpoints = [100, 50]\n", "learn.checkpoints"),
+    ("[learn]\nactions = [0, true]\n", "learn.actions[1]"),
+    ("[data]\ntrain_poses = 1\n", "data.train_poses"),
+    ("[data]\nroom_size = 0.5\n", "data.room_size"),
+    ("[learn]\nn_bootstrap = [10, 500]\n", "learn.n_bootstrap[1]"),              # >= the user's 120 samples
+    ("[learn]\nactions = [0, 1]\n", "learn.actions[1]"),                          # the user's file has one action
+    ("[learn]\nn_bootstrap = [10]\n[[learn.grid]]\ntau = [0.5]\n", "learn.n_bootstrap"),
+    ("[[learn.grid]]\ntau = [0.5]\nC = 2\n", "learn.grid[0].C"),
+    ("[[learn.grid]]\nn_bootstrap = [0]\n", "learn.grid[0].n_bootstrap[0]"),
+    ("[learn]\nceiling = 1\n", "learn.ceiling"),
+])
+def test_bad_config_is_one_line_exit_2_nothing_written(tmp_path, capsys, user_npz, body, key):
+    p = tmp_path / "bad.toml"
+    p.write_text(body)
+    out = tmp_path / "out"
+    rc, err = _run_cli(capsys, "sweep", p, "--dataset", user_npz, "--out", out)
+    assert rc == 2
+    assert err.count("\n") == 1 and err.startswith("curiojax sweep: error: ") and key in err, err
+    assert "Traceback" not in err
+    assert not out.exists()
+
+
+def test_bad_files_are_one_line_errors(tmp_path, capsys, small_toml):
+    (tmp_path / "syntax.toml").write_text("[learn]\norderings = = 3\n")
+    rc, err = _run_cli(capsys, "run", tmp_path / "syntax.toml", "--out", tmp_path / "o")
+    assert rc == 2 and err.count("\n") == 1 and "not valid TOML" in err and "line 2" in err
+    rc, err = _run_cli(capsys, "run", tmp_path / "missing.toml")
+    assert rc == 2 and err.count("\n") == 1 and "no such file" in err
+    rc, err = _run_cli(capsys, "report", tmp_path / "nowhere")
+    assert rc == 2 and err.count("\n") == 1 and "results.csv" in err
+    X, y, Xt, yt = _arrays(1)
+    cases = {
+        "missing": (dict(X_train=X, y_train=y[0], X_test=Xt), "y_test"),
+        "shape": (dict(X_train=X, y_train=y[0, :-1], X_test=Xt, y_test=yt[0]), "y_train"),
+        "test_d": (dict(X_train=X, y_train=y[0], X_test=Xt[:, :-1], y_test=yt[0]), "X_test"),
+        "labels": (dict(X_train=X, y_train=2 * y[0], X_test=Xt, y_test=yt[0]), "y_train"),
+        "pickle": (dict(X_train=X, y_train=np.array([None] * N, dtype=object), X_test=Xt, y_test=yt[0]), "y_train"),
+    }
+    for name, (arrays, array_name) in cases.items():
+        f = tmp_path / f"{name}.npz"
+        np.savez(f, **arrays)
+        rc, err = _run_cli(capsys, "sweep", small_toml, "--dataset", f, "--out", tmp_path / name)
+        assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err, (name, err)
+        assert name == "pickle" or array_name in err, (name, err)
+        assert not (tmp_path / name).exists()
+
+
+# ----------------------------------------------------------------------------------------------
+# The results folder
+
+def test_sweep_on_a_user_dataset(cli_sweep, small_toml):
+    out = cli_sweep
+    for f in ("config.toml", "config.json", "meta.json", "results.csv", "curves.csv", "ceiling.csv"):
+        assert (out / f).is_file(), f
+    assert (out / "config.toml").read_text() == small_toml.read_text()      # verbatim
+    rows = _rows(out / "results.csv")
+    assert list(rows[0]) == list(sweep.RESULT_COLUMNS)
+    # One row per action x ordering x cell x checkpoint.
+    assert len(rows) == 1 * 2 * len(CELLS) * 3
+    keys = {(r["rule"], int(r["n_bootstrap"]), float(r["tau"])) for r in rows}
+    assert keys == set(CELLS)
+    assert {int(r["checkpoint"]) for r in rows} == {20, 40, 60}
+    assert all(0 <= float(r["accuracy"]) <= 1 and r["reached"] in "01" for r in rows)
+    # tau = inf and "random" are the same runs; no curiosity uses one candidate per interaction.
+    by = {(r["rule"], r["tau"], r["n_bootstrap"], r["ordering"], r["checkpoint"]): r for r in rows}
+    for (rule, tau, nb, o, c), r in by.items():
+        if rule == "random":
+            assert r["accuracy"] == by[("curious", "inf", nb, o, c)]["accuracy"]
+            assert int(r["candidates_used"]) == max(int(c), int(nb))
+    curves = _rows(out / "curves.csv")
+    assert len(curves) == 2 * len(CELLS) * 6 and {int(r["interactions"]) for r in curves} == {10, 20, 30, 40, 50, 60}
+    import json
+    meta = json.loads((out / "meta.json").read_text())
+    assert {"jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "curiojax"} <= set(meta["packages"])
+    assert meta["device"]["platform"] and "parts_s" in meta["timings"]
+    conf = json.loads((out / "config.json").read_text())
+    assert len(conf["hash"]) == 16 and conf["data_id"].startswith("file:")
+
+
+def test_resume_and_determinism(two_actions, small_toml, tmp_path):
+    cfg = config.load(small_toml)
+    first = sweep.run_sweep(cfg, two_actions, tmp_path / "a", log=None)
+    assert first.computed == ("action0", "action1", "ceiling") and first.reused == ()
+    table = (tmp_path / "a/results.csv").read_text()
+    rows = _rows(tmp_path / "a/results.csv")
+    assert len(rows) == 2 * 2 * len(CELLS) * 3 and {r["action"] for r in rows} == {"0", "1"}
+    parts = tmp_path / "a/parts"
+    part0 = parts / f"{first.hash}-action0.npz"
+    stamp = part0.stat().st_mtime_ns
+    # An interrupted run: one part and the tables missing. The rerun redoes only that part.
+    (parts / f"{first.hash}-action1.npz").unlink()
+    (tmp_path / "a/results.csv").unlink()
+    again = sweep.run_sweep(cfg, two_actions, tmp_path / "a", log=None)
+    assert again.computed == ("action1",) and again.reused == ("action0", "ceiling")
+    assert part0.stat().st_mtime_ns == stamp
+    assert (tmp_path / "a/results.csv").read_text() == table
+    # A fresh folder, the same configuration and seed: the same table.
+    sweep.run_sweep(cfg, two_actions, tmp_path / "b", log=None)
+    assert (tmp_path / "b/results.csv").read_text() == table
+    assert (tmp_path / "b/curves.csv").read_text() == (tmp_path / "a/curves.csv").read_text()
+    # Another configuration is refused in that folder, before anything is written.
+    other = config.parse(SMALL.replace("seed = 3", "seed = 4"))
+    with pytest.raises(ConfigError, match="another configuration"):
+        sweep.run_sweep(other, two_actions, tmp_path / "a", log=None)
+    assert (tmp_path / "a/results.csv").read_text() == table
+    # The ceiling: the batch SVM on all 120 candidates, one row per action.
+    ceil = _rows(tmp_path / "a/ceiling.csv")
+    assert [r["action"] for r in ceil] == ["0", "1"] and all(float(r["accuracy"]) > 0.6 for r in ceil)
+
+
+def test_report(cli_sweep, tmp_path):
+    out = cli_sweep
+    for f in ("fig5.png", "fig6.png", "rules.png", "curves.png", "report.md"):
+        assert (out / f).is_file() and (out / f).stat().st_size > 1000, f
+    md = (out / "report.md").read_text()
+    assert "Fig. 5" in md and "Fig. 6" in md and "Ceiling" in md and "median" in md
+    # Label statistics appear when the runner left them; only the figures whose settings are present.
+    only5 = tmp_path / "only5"
+    only5.mkdir()
+    rows = [r for r in _rows(out / "results.csv") if r["tau"] == "0.5"]
+    with open(only5 / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    (only5 / "label_stats.json").write_text('{"traversable_rate": {"action 0": 0.4}, "flagged": 3}')
+    written = {p.name for p in report.make_report(only5)}
+    assert written == {"fig5.png", "report.md"}
+    md = (only5 / "report.md").read_text()
+    assert "Label statistics" in md and "flagged: 3" in md and "action 0 | 0.4" in md
