@@ -38,7 +38,7 @@ _DATA_KEYS = {
 }
 _SET_KEYS = ("tau", "n_bootstrap", "rules")
 _LEARN_KEYS = ("actions", "orderings", "tau", "n_bootstrap", "rules", "grid", "checkpoints", "curve_every",
-               "features", "neighbours", "C", "seed", "reprocess", "lasvm_candidates", "ceiling")
+               "features", "neighbours", "C", "seed", "reprocess", "lasvm_candidates", "ceiling", "part_actions")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +69,8 @@ class LearnConfig:
     reported (boxes of the figures). curve_every: learning-curve spacing (interactions). features: m,
     clipped to the data's feature count. neighbours: ReliefF's k. C: SVM hinge weight. seed: orderings
     and LASVM draws. reprocess: greedy steps after each interaction. lasvm_candidates: candidates per
-    LASVM pick. ceiling: also train the batch SVM on all candidates."""
+    LASVM pick. ceiling: also train the batch SVM on all candidates. part_actions: actions per part of
+    the results folder (the unit of resume), None = "auto" (see `curiojax.sweep.part_size`)."""
 
     actions: tuple[int, ...] | None = None
     orderings: int = 10
@@ -83,6 +84,7 @@ class LearnConfig:
     reprocess: int = 4
     lasvm_candidates: int = 50
     ceiling: bool = True
+    part_actions: int | None = None
 
     @property
     def settings(self) -> tuple[Setting, ...]:
@@ -214,6 +216,10 @@ def _parse_learn(t: dict) -> LearnConfig:
     ceiling = t.get("ceiling", d.ceiling)
     _check(isinstance(ceiling, bool), "learn.ceiling", "true or false", ceiling)
     kw["ceiling"] = ceiling
+    pa = t.get("part_actions", "auto")
+    _check(pa == "auto" or (isinstance(pa, int) and not isinstance(pa, bool) and 1 <= pa <= 1023),
+           "learn.part_actions", '"auto" or an integer in 1..1023', pa)
+    kw["part_actions"] = None if pa == "auto" else pa
     return LearnConfig(**kw)
 
 

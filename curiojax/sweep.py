@@ -9,11 +9,14 @@ The results folder (every file written atomically with `curiojax.io`):
     curves.csv      the learning curves: the same keys at every `curve_every` interactions (and checkpoints)
     ceiling.csv     per action: the batch SVM on all training candidates (when learn.ceiling)
     label_stats.json  the dataset's label statistics (when the runner built the data)
-    parts/          one npz per finished part: `<hash>-action<a>.npz`, `<hash>-ceiling.npz`
+    parts/          one npz per finished part: `<hash>-action<a>.npz` (or `<hash>-actions<a>_<b>_...npz`),
+                    `<hash>-ceiling.npz`
 
-Resume. The grid is run one action at a time (each a part; an action's results do not depend on the
-others, and every action uses the same orderings, as in `run_grid` on all actions at once), and a
-finished part is stored under parts/ keyed by the hash of the [learn] table and the data's identity.
+Resume. The grid is run a part at a time, a part being one or more actions (`part_size`: one action
+on a CPU, all on an accelerator, unless learn.part_actions says); an action's results do not depend
+on the other actions of its part beyond float rounding, and every part uses the same key, so every
+action sees the same orderings, as in one `run_grid` on all actions. A finished part is stored under
+parts/ keyed by the hash of the [learn] table and the data's identity.
 A rerun skips every part that is already there, so an interrupted run resumes at the first unfinished
 action, and the tables are built from the parts alone: the same whether or not the run was
 interrupted, and the same for the same configuration, data and seed. A results folder holding another
@@ -117,7 +120,7 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
     cf.check_fits(learn, n, n_actions)
     actions = tuple(range(n_actions)) if learn.actions is None else learn.actions
     gcfg = learn.grid(d)
-    gcfg.validate(_action_data(data, actions[0]))
+    gcfg.validate(_action_data(data, actions[:1]))
     key = jax.random.key(learn.seed) if key is None else key
     data_id = data_fingerprint(data) if data_id is None else data_id
     run_hash = cf.learn_hash(cfg, data_id)
@@ -128,21 +131,23 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
     write_text_atomic(out / "config.json", json.dumps(dict(hash=run_hash, data_id=data_id, config=cfg.to_dict()),
                                                       indent=1) + "\n")
     parts, seconds, computed, reused = {}, {}, [], []
-    for a in actions:
-        name = f"action{a}"
+    size = part_size(learn, len(actions))
+    for chunk in (actions[i:i + size] for i in range(0, len(actions), size)):
+        name = f"action{chunk[0]}" if len(chunk) == 1 else "actions" + "_".join(map(str, chunk))
         path = out / "parts" / f"{run_hash}-{name}.npz"
         part = _load_part(path, run_hash)
         if part is None:
             t0 = time.perf_counter()
-            res = jax.block_until_ready(run_grid(_action_data(data, a), gcfg, key))
-            part = {f: np.asarray(getattr(res, f))[0] for f in _PART_FIELDS}
+            res = jax.block_until_ready(run_grid(_action_data(data, chunk), gcfg, key))
+            part = {f: np.asarray(getattr(res, f)) for f in _PART_FIELDS}
             part["seconds"] = np.float64(time.perf_counter() - t0)
             savez_atomic(path, hash=np.str_(run_hash), **part)
             computed.append(name)
             log(f"{name}: {len(gcfg.settings)} cells x {gcfg.n_orderings} orderings in {float(part['seconds']):.1f} s")
         else:
             reused.append(name)
-        parts[a] = part
+        for i, a in enumerate(chunk):
+            parts[a] = {f: part[f][i] for f in _PART_FIELDS}
         seconds[name] = float(part["seconds"])
 
     ceiling = None
@@ -167,7 +172,7 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
         write_text_atomic(out / "ceiling.csv", ceiling_table(ceiling, actions, n))
     if label_stats is not None:
         write_text_atomic(out / "label_stats.json", json.dumps(label_stats, indent=1, default=_json_default) + "\n")
-    first = [seconds[c] for c in computed if c.startswith("action")]
+    first = [seconds[c] for c in computed if c != "ceiling"]
     timing = dict(timings or {}, parts_s=seconds, computed=computed, reused=reused,
                   sweep_s=time.perf_counter() - t_start)
     if len(first) >= 2:
@@ -292,9 +297,20 @@ def _json_default(x):
     raise TypeError(f"{type(x).__name__} is not JSON serialisable")
 
 
-def _action_data(data: LearnData, a: int) -> LearnData:
-    """The data of one action (A = 1); the features are shared, not copied."""
-    return LearnData(data.X_train, data.y_train[a:a + 1], data.X_test, data.y_test[a:a + 1])
+def part_size(learn: cf.LearnConfig, n_actions: int) -> int:
+    """Actions per part: learn.part_actions, or "auto": one on a CPU (each part then takes seconds to
+    minutes, a fine unit of resume, and a CPU runs one action as fast per action as seven), all of
+    them on an accelerator (the grid's stream is a sequential scan whose steps cost about the same
+    for one action as for seven: an H100 ran the paper grid in 0.9 s for all 7 actions, 0.8 s for one)."""
+    if learn.part_actions is not None:
+        return learn.part_actions
+    return 1 if jax.default_backend() == "cpu" else n_actions
+
+
+def _action_data(data: LearnData, actions: tuple[int, ...]) -> LearnData:
+    """The data of some actions; the features are shared, not copied."""
+    idx = jnp.asarray(actions)
+    return LearnData(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx])
 
 
 def _load_part(path: Path, run_hash: str) -> dict | None:
@@ -406,4 +422,6 @@ def _ceiling(X, Y, X_test, Y_test, m, k, svm):
         test = jnp.mean(((Zt @ w + b) > 0) == (y_test == 1))
         return test, jnp.mean(((Z @ w + b) > 0) == (y == 1)), jnp.max(jnp.abs(pg)) < svm.tol
 
-    return jax.lax.map(one, (tops, Y, Y_test))
+    # vmapped, not mapped: the solver's while_loop is a sequential chain of small steps (latency-bound on
+    # an accelerator), so the actions run side by side, until the slowest has converged.
+    return jax.vmap(one)((tops, Y, Y_test))

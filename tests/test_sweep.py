@@ -141,6 +141,7 @@ def test_cells_of_rules_and_defaults():
     ("[[learn.grid]]\ntau = [0.5]\nC = 2\n", "learn.grid[0].C"),
     ("[[learn.grid]]\nn_bootstrap = [0]\n", "learn.grid[0].n_bootstrap[0]"),
     ("[learn]\nceiling = 1\n", "learn.ceiling"),
+    ('[learn]\npart_actions = "all"\n', "learn.part_actions"),
 ])
 def test_bad_config_is_one_line_exit_2_nothing_written(tmp_path, capsys, user_npz, body, key):
     p = tmp_path / "bad.toml"
@@ -236,6 +237,15 @@ def test_resume_and_determinism(two_actions, small_toml, tmp_path):
     with pytest.raises(ConfigError, match="another configuration"):
         sweep.run_sweep(other, two_actions, tmp_path / "a", log=None)
     assert (tmp_path / "a/results.csv").read_text() == table
+    # Both actions in one part (as on an accelerator): one file, the same rows, the same values up to
+    # the float rounding of a batched run.
+    both = config.parse(SMALL.replace("seed = 3", "seed = 3\npart_actions = 2"))
+    run = sweep.run_sweep(both, two_actions, tmp_path / "c", log=None)
+    assert run.computed == ("actions0_1", "ceiling")
+    rows_c = _rows(tmp_path / "c/results.csv")
+    assert [r["rule"] + r["tau"] + r["checkpoint"] for r in rows_c] == [r["rule"] + r["tau"] + r["checkpoint"] for r in rows]
+    acc = np.array([[float(r["accuracy"]) for r in rows_c], [float(r["accuracy"]) for r in rows]])
+    assert np.isclose(acc[0], acc[1]).mean() > 0.9
     # The ceiling: the batch SVM on all 120 candidates, one row per action.
     ceil = _rows(tmp_path / "a/ceiling.csv")
     assert [r["action"] for r in ceil] == ["0", "1"] and all(float(r["accuracy"]) > 0.6 for r in ceil)
