@@ -29,12 +29,12 @@ DATA_DEFAULTS: dict[str, Any] = dict(train_poses=3000, test_poses=2000, objects=
                                      batch=256)
 # (key, kind, (lo, hi)) of [data]; ranges checked here so that a bad file fails before any data is drawn.
 _DATA_KEYS = {
-    "train_poses": (int, 2, 1_000_000),
-    "test_poses": (int, 1, 1_000_000),
-    "objects": (int, 0, 10_000),
+    "train_poses": (int, 2, 10_000_000),
+    "test_poses": (int, 1, 10_000_000),
+    "objects": (int, 1, 10_000),
     "room_size": (float, 1.0, 100.0),
     "seed": (int, 0, 2**31 - 1),
-    "batch": (int, 1, 1_000_000),
+    "batch": (int, 1, 65_536),
 }
 _SET_KEYS = ("tau", "n_bootstrap", "rules")
 _LEARN_KEYS = ("actions", "orderings", "tau", "n_bootstrap", "rules", "grid", "checkpoints", "curve_every",

@@ -187,7 +187,46 @@ def _miq(v: np.ndarray) -> str:
 
 
 def _label_stats_md(stats: dict) -> str:
-    """Any JSON dict of label statistics: scalars as a list, dicts and lists as tables."""
+    """The label statistics of `curiojax.dataset.label_stats`: traversable rate per action, per object
+    kind and the flagged episodes as tables; any other entry is listed as it is."""
+    out, rest = [], dict(stats)
+    deg, rate = stats.get("actions_deg"), stats.get("traversable_rate")
+    splits = stats.get("splits") if isinstance(stats.get("splits"), dict) else None
+    if isinstance(rate, list):
+        for k in ("actions_deg", "traversable_rate", "splits"):
+            rest.pop(k, None)
+        names = [f"{a} ({d:g}°)" if isinstance(d, (int, float)) else str(a)
+                 for a, d in zip(range(len(rate)), deg if isinstance(deg, list) else [None] * len(rate))]
+        cols = ["all poses"] + [f"{s}" for s in (splits or {})]
+        rows = [[names[a], _fmt(rate[a])] + [_fmt(_at(v.get("traversable_rate"), a)) for v in (splits or {}).values()]
+                for a in range(len(rate))]
+        out.append("**Traversable rate per action**\n\n" + _md_table(["action"] + cols, rows))
+    kinds = stats.get("per_kind")
+    if isinstance(kinds, dict) and isinstance(kinds.get("kinds"), dict):
+        rest.pop("per_kind")
+        n = max((len(k.get("rate_by_action") or []) for k in kinds["kinds"].values()), default=0)
+        rows = [[name, k.get("episodes"), k.get("traversable"), _fmt(k.get("rate"))]
+                + [_fmt(_at(k.get("rate_by_action"), a)) for a in range(n)] for name, k in kinds["kinds"].items()]
+        out.append("**Traversable rate per kind of the first object touched**\n\n"
+                   + _md_table(["kind", "episodes", "traversable", "rate"] + [f"action {a}" for a in range(n)], rows))
+    elif isinstance(kinds, dict) and kinds.get("available") is False:
+        rest.pop("per_kind")
+        out.append("Per object kind: not available in this dataset.\n")
+    flagged = stats.get("flagged")
+    if isinstance(flagged, dict) and flagged and all(isinstance(v, dict) for v in flagged.values()):
+        rest.pop("flagged")
+        cols = sorted({c for v in flagged.values() for c in v})
+        out.append("**Flagged episodes**\n\n" + _md_table(["split"] + cols, [[s] + [_fmt(v.get(c, "")) for c in cols]
+                                                                              for s, v in flagged.items()]))
+    return "\n".join(out + [_generic_md(rest)] if rest else out)
+
+
+def _at(v, i):
+    return v[i] if isinstance(v, list) and i < len(v) else ""
+
+
+def _generic_md(stats: dict) -> str:
+    """Any JSON dict: scalars as a list, dicts and lists as tables."""
     out, scalars = [], []
     for k, v in stats.items():
         if isinstance(v, dict) and v and all(isinstance(x, dict) for x in v.values()):
@@ -208,7 +247,9 @@ def _fmt(x) -> str:
         return f"{x:.4g}"
     if isinstance(x, list):
         return ", ".join(_fmt(v) for v in x)
-    return str(x)
+    if isinstance(x, dict):
+        return ", ".join(f"{k}: {_fmt(v)}" for k, v in x.items())
+    return "" if x is None else str(x)
 
 
 def make_report(out_dir: str | Path) -> list[Path]:
