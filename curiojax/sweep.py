@@ -121,9 +121,14 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
     actions = tuple(range(n_actions)) if learn.actions is None else learn.actions
     gcfg = learn.grid(d)
     gcfg.validate(_action_data(data, actions[:1]))
-    key = jax.random.key(learn.seed) if key is None else key
     data_id = data_fingerprint(data) if data_id is None else data_id
-    run_hash = cf.learn_hash(cfg, data_id)
+    if key is None:
+        key, hash_id = jax.random.key(learn.seed), data_id
+    else:
+        # A key of the caller's, not learn.seed's, must key the parts too.
+        raw = np.asarray(jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key)
+        hash_id = f"{data_id}:key:{hashlib.sha256(raw.tobytes()).hexdigest()[:16]}"
+    run_hash = cf.learn_hash(cfg, hash_id)
     out = Path(out_dir)
     check_out_dir(out, run_hash)
 

@@ -6,6 +6,7 @@ import csv
 import math
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -236,6 +237,8 @@ def test_resume_and_determinism(two_actions, small_toml, tmp_path):
     other = config.parse(SMALL.replace("seed = 3", "seed = 4"))
     with pytest.raises(ConfigError, match="another configuration"):
         sweep.run_sweep(other, two_actions, tmp_path / "a", log=None)
+    with pytest.raises(ConfigError, match="another configuration"):   # a key of the caller's keys the parts
+        sweep.run_sweep(cfg, two_actions, tmp_path / "a", jax.random.key(3), log=None)
     assert (tmp_path / "a/results.csv").read_text() == table
     # Both actions in one part (as on an accelerator): one file, the same rows, the same values up to
     # the float rounding of a batched run.
