@@ -1,0 +1,552 @@
+"""Datasets of the paper's protocol: two rooms, one scan and seven physics labels per pose, cached on disk.
+
+Protocol (Ugur et al. 2007, Sec. IV): a training room gives `DataConfig.train_poses` candidate poses and a
+second room drawn with the same statistics gives `test_poses` test poses. Per pose the robot is set down
+(`scene.place_robot`: the objects under its footprint are cleared away), scans once (35,100 features,
+`featurize.features`) and is labelled by physics (`physics.make_labeller`: one MJX episode per action, in
+the order of `PhysicsConfig.angles_deg`, applied to the room as cleared at that pose). One jitted step per
+batch of `batch` poses does all of it on the device: poses -> scans -> features -> labels, `jax.vmap` over
+the batch; each room is drawn on the device once (`scene.random_scene`) and passed to every batch.
+
+Randomness: key = PRNGKey(seed); split(key) -> (rooms, poses); split(rooms) -> (train room, test room);
+split(poses) -> (train poses, test poses); draw i of a split uses fold_in(its pose key, i). So a pose does
+not depend on the batch size or on how many poses before it were rejected.
+
+Flagged episodes (`Outcome.flagged`: an implausible simulation, no label): a pose with any flagged action
+is rejected and further poses are drawn, in draw order, until `train_poses` (`test_poses`) unflagged ones
+exist; at most MAX_DRAW_FACTOR times the requested number are drawn, else `DatasetError`. The kept poses
+are the first unflagged draws; the rejected ones are kept in the file (pose and flagged actions).
+
+File format (`build_dataset` writes `<cache_dir>/<config_hash>.npz`; `numpy.load(path)` reads it without
+pickles). A = actions, n = poses kept in the split, m = poses rejected there, N = object slots of a room,
+G = grids (900), H = histogram bins per grid (36), P = pixels per grid (144):
+
+=============================  ===========  ==========================================================
+key                            shape        dtype, meaning (units)
+=============================  ===========  ==========================================================
+format                         ()           str "curiojax-dataset/1"
+config_json, config_hash       ()           str: `dataclasses.asdict(DataConfig)` as JSON; `config_hash`
+labeller                       ()           str: "mjx" (physics.make_labeller) or the injected function
+versions_json, device          ()           str: package versions; the device that built it
+actions_deg                    (A,)         float32 turn of each action (deg, counter-clockwise)
+expected, success_fraction     ()           float32 free-drive displacement (m); label threshold (1)
+hist_table                     (P + 1,)     float32: hist_table[k] is the feature value of a histogram
+                                            entry holding k of the grid's P pixels (k / P as rounded
+                                            by the device's featurize)
+{s}_dist                       (n, G, 3)    float32 min, max, mean range of each grid (m)
+{s}_hist                       (n, G, H)    uint8 pixel counts (k of P) of the normal histograms
+                                            (uint16 when P > 255; float32 feature values, as is, in
+                                            the unexpected case that a value was not k / P exactly)
+{s}_y                          (A, n)       uint8 traversable (1) or not (0)
+{s}_displacement               (A, n)       float32 robot travel along the intended heading (m)
+{s}_contact                    (A, n)       bool the robot touched an object
+{s}_first_kind                 (A, n)       int8 kind code of the first object touched, -1 none (absent
+                                            when the labeller does not give it)
+{s}_poses                      (n, 3)       float32 x, y (m), yaw (rad)
+{s}_present                    (n, N)       bool objects left in the room at that pose
+{s}_draw_index                 (n,)         int32 draw i of each kept pose (key: see above)
+{s}_uncertified_rays,          (n,)         int32 scanner diagnostics (`scanner.ScanInfo`)
+{s}_inexact_rays
+{s}_draws                      ()           int32 poses drawn up to the last kept one
+{s}_flagged_poses              (m, 3)       float32 the rejected poses
+{s}_flagged_actions            (m, A)       bool which of their actions were flagged
+{s}_flagged_index              (m,)         int32 their draw indices
+{s}_scene_kind                 (N,)         int8 the room as drawn (`scene.Scene`; kind codes there)
+{s}_scene_size, _xy, _yaw      (N, 3), ...  float32 (m, m, rad)
+{s}_scene_valid                (N,)         bool
+{s}_scene_room_size,           ()           float32 (m)
+{s}_scene_wall_height
+=============================  ===========  ==========================================================
+
+with {s} = train, test. Feature vector of a pose: concatenate(dist, hist_table[hist]) along the last axis,
+flattened, which is `featurize`'s order (grid-major, 39 channels: 3 distances then the histograms); the
+round trip is exact (checked for every pose when the file is written, and by tests/test_dataset.py).
+
+`load_dataset` also reads a user's plain npz of `X_train` (n, d), `y_train` (n,) or (A, n) in {0, 1},
+`X_test`, `y_test` (the format of `curiojax sweep --dataset`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import math
+import sys
+import time
+import zipfile
+from importlib import metadata
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from curiojax import physics as ph
+from curiojax.featurize import N_DIST
+from curiojax.grid import LearnData
+from curiojax.io import savez_atomic
+from curiojax.perception import PerceptionConfig, perceive
+from curiojax.scene import KIND_NAMES, ConfigError, Scene, SceneConfig, _check, random_scene
+
+FORMAT = "curiojax-dataset/1"
+MAX_DRAW_FACTOR = 2  # at most this many times the requested poses are drawn per split
+SPLITS = ("train", "test")
+# Modules whose code shapes the data: their source is part of the hash, so an edited physics or scanner
+# never silently reuses a stale cache.
+_SOURCES = ("scene", "scanner", "featurize", "perception", "physics", "mjcf", "dataset")
+
+
+class DatasetError(ConfigError):
+    """A dataset cannot be built or read as configured; the message says why (one line)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """Everything that shapes a dataset.
+
+    train_poses, test_poses: poses kept (unflagged) from the training and the test room. objects: object
+    slots of each room; room_size: its side (m); both override `perception.scene`. seed: the random seed.
+    batch: poses per jitted step (memory/speed; it is in the hash, as XLA may round differently at another
+    batch size). physics: the labels (`physics.PhysicsConfig`). perception: robot, scanner and features
+    (`perception.PerceptionConfig`); its scene is the room statistics, with n_objects = objects and
+    room_size = room_size.
+    """
+
+    train_poses: int = 3000
+    test_poses: int = 2000
+    objects: int = 100
+    room_size: float = 3.0
+    seed: int = 0
+    batch: int = 256
+    physics: ph.PhysicsConfig = ph.PhysicsConfig()
+    perception: PerceptionConfig = PerceptionConfig()
+
+    def __post_init__(self):
+        is_int = lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+        _check(is_int(self.train_poses) and 2 <= self.train_poses <= 10_000_000, "train_poses",
+               "an integer in [2, 10000000]", self.train_poses)
+        _check(is_int(self.test_poses) and 1 <= self.test_poses <= 10_000_000, "test_poses",
+               "an integer in [1, 10000000]", self.test_poses)
+        _check(is_int(self.objects) and 1 <= self.objects <= 10_000, "objects", "an integer in [1, 10000]",
+               self.objects)
+        _check(isinstance(self.perception, PerceptionConfig), "perception", "a PerceptionConfig", self.perception)
+        lo = max(1.0, 4 * self.perception.scene.max_size)  # SceneConfig: objects at most room_size / 4
+        _check(isinstance(self.room_size, (int, float)) and not isinstance(self.room_size, bool)
+               and lo <= self.room_size <= 100.0, "room_size", f"a number in [{lo:g}, 100] m", self.room_size)
+        _check(is_int(self.seed) and 0 <= self.seed < 2 ** 31, "seed", "an integer in [0, 2^31 - 1]", self.seed)
+        _check(is_int(self.batch) and 1 <= self.batch <= 65_536, "batch", "an integer in [1, 65536]", self.batch)
+        _check(isinstance(self.physics, ph.PhysicsConfig), "physics", "a PhysicsConfig", self.physics)
+        # Normalised so that equal configurations print (and hash) the same: 3 and 3.0 m are one room.
+        for name in ("train_poses", "test_poses", "objects", "seed", "batch"):
+            object.__setattr__(self, name, int(getattr(self, name)))
+        object.__setattr__(self, "room_size", float(self.room_size))
+        scene = dataclasses.replace(self.perception.scene, room_size=self.room_size, n_objects=self.objects)
+        object.__setattr__(self, "perception", dataclasses.replace(self.perception, scene=scene))
+
+    def to_dict(self) -> dict:
+        """JSON-ready nested dict (tuples as lists)."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+
+def _versions() -> dict:
+    out = {}
+    for name in ("curiojax", "jax", "mujoco", "mujoco-mjx"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "unknown"
+    return out
+
+
+@functools.lru_cache(maxsize=1)
+def _source_digest() -> str:
+    h = hashlib.sha256()
+    for name in _SOURCES:
+        h.update(name.encode())
+        h.update((Path(__file__).parent / f"{name}.py").read_bytes())
+    return h.hexdigest()
+
+
+def config_hash(cfg: DataConfig) -> str:
+    """16 hex digits of SHA-256 over the configuration (sorted JSON), the file format, the versions of
+    curiojax, jax, mujoco and mujoco-mjx and the source of the modules that shape the data. Equal
+    configurations give equal hashes in any process and on any machine with the same code."""
+    blob = json.dumps({"config": cfg.to_dict(), "format": FORMAT, "versions": _versions(),
+                       "source": _source_digest()}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# ----------------------------------------------------------------------------------------------
+# The jitted step
+
+def _pixels(cfg: PerceptionConfig) -> int:
+    return cfg.features.grid ** 2
+
+
+@functools.lru_cache(maxsize=4)
+def _table(pixels: int) -> np.ndarray:
+    return np.asarray(jax.jit(lambda k: k.astype(jnp.float32) / pixels)(np.arange(pixels + 1, dtype=np.int32)))
+
+
+def histogram_table(cfg: PerceptionConfig) -> np.ndarray:
+    """(P + 1,) float32: the feature value of a histogram entry holding k of a grid's P pixels, computed by
+    the default device the way `featurize.features` does (k / P: XLA may multiply by the reciprocal,
+    so numpy's correctly rounded division can differ in the last bit). The input is a runtime argument so
+    that XLA cannot constant-fold the division with exact arithmetic."""
+    return _table(_pixels(cfg)).copy()
+
+
+def _count_dtype(pixels: int):
+    return np.uint8 if pixels <= 255 else np.uint16
+
+
+@functools.lru_cache(maxsize=8)
+def _batch_step(perception: PerceptionConfig, physics: ph.PhysicsConfig, batch: int, labeller):
+    """The jitted step (scene, pose key, first draw index, hist_table) -> dict of (batch, ...) arrays.
+    Cached per (robot/scanner/features, physics, batch, labeller): `perceive` reads the room only from the
+    scene pytree, so rooms of other sizes (same slot count) reuse the compiled step."""
+    label = ph.make_labeller(physics) if labeller is None else labeller
+    pixels = _pixels(perception)
+    channels = perception.features.channels
+    count_dtype = _count_dtype(pixels)
+
+    def one(scene: Scene, key: jax.Array, table: jax.Array) -> dict:
+        pose, here, feats, info = perceive(scene, key, perception)
+        out = label(here, pose)
+        grids = feats.reshape(-1, channels)
+        hist = grids[:, N_DIST:]
+        counts = jnp.clip(jnp.round(hist * pixels), 0, pixels).astype(jnp.int32)
+        row = {"poses": pose, "present": here.valid, "feats": feats, "dist": grids[:, :N_DIST],
+               "hist": counts.astype(count_dtype), "exact": jnp.all(table[counts] == hist),
+               "uncertified_rays": info.uncertified_rays, "inexact_rays": info.inexact_rays,
+               "traversable": out.traversable, "flagged": out.flagged,
+               "displacement": out.displacement.astype(jnp.float32), "contact": out.contact}
+        if hasattr(out, "first_kind"):
+            row["first_kind"] = out.first_kind.astype(jnp.int8)
+        return row
+
+    @jax.jit
+    def step(scene: Scene, key: jax.Array, start: jax.Array, table: jax.Array) -> dict:
+        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(start + jnp.arange(batch))
+        return jax.vmap(one, in_axes=(None, 0, None))(scene, keys, table)
+
+    return step
+
+
+def _step_for(cfg: DataConfig, labeller):
+    generic = dataclasses.replace(cfg.perception, scene=SceneConfig())  # the step does not read it
+    return _batch_step(generic, cfg.physics, cfg.batch, labeller)
+
+
+_draw_room = jax.jit(random_scene, static_argnums=1)
+
+
+def _keys(seed: int):
+    k_rooms, k_poses = jax.random.split(jax.random.PRNGKey(seed))
+    return dict(zip(SPLITS, jax.random.split(k_rooms))), dict(zip(SPLITS, jax.random.split(k_poses)))
+
+
+def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, n_actions) -> dict:
+    """Runs batches until `need` unflagged poses exist among the first MAX_DRAW_FACTOR * need draws.
+    Returns the split's host arrays (batch rows concatenated, in draw order)."""
+    b = cfg.batch
+    max_draws = MAX_DRAW_FACTOR * need
+    kept, rejected = [], []  # per batch: dicts of numpy rows
+    n_kept = n_rejected = 0
+    start = 0
+    pending = []  # dispatched, not yet fetched: the device runs batch k + 1 while the host reads batch k
+    t0 = time.perf_counter()
+    done = False
+    while not done:
+        # Dispatch another batch only if it may be needed even if every pending pose is kept.
+        while (len(pending) < 2 and start < max_draws and n_kept + b * len(pending) < need):
+            pending.append((start, step(scene, key, jnp.int32(start), table)))
+            start += b
+        if not pending:
+            break
+        first, out = pending.pop(0)
+        host = jax.device_get({k: v for k, v in out.items() if k != "feats"})
+        if not host["exact"].all():  # a histogram value not k / P: keep the float32 values as they are
+            host["hist"] = np.asarray(out["feats"]).reshape(*host["dist"].shape[:2], -1)[..., N_DIST:]
+        del out
+        if host["traversable"].shape[1:] != (n_actions,):
+            raise DatasetError(f"the labeller gave outcomes of shape {host['traversable'].shape[1:]}, "
+                               f"expected ({n_actions},), one per action of physics.angles_deg")
+        index = first + np.arange(b)
+        bad = host["flagged"].any(axis=1)
+        take_kept = ~bad & (index < max_draws)
+        take_kept &= np.cumsum(take_kept) <= need - n_kept
+        last = np.flatnonzero(take_kept)[-1] if take_kept.any() else -1
+        if n_kept + take_kept.sum() >= need:
+            done = True
+            upto = last + 1  # draws after the last kept pose are not examined: the counts do not
+        else:                # depend on the batch size
+            upto = int(np.sum(index < max_draws))
+        take_rej = bad & (np.arange(b) < upto)
+        host["draw_index"] = index.astype(np.int32)
+        kept.append({k: v[take_kept] for k, v in host.items()})
+        rejected.append({"poses": host["poses"][take_rej], "actions": host["flagged"][take_rej],
+                         "index": host["draw_index"][take_rej]})
+        n_kept += int(take_kept.sum())
+        n_rejected += int(take_rej.sum())
+        if progress:
+            batches = len(kept) + math.ceil(max(need - n_kept, 0) / b)
+            print(f"data: {name} batch {len(kept)}/{batches}: {n_kept}/{need} poses kept, "
+                  f"{n_rejected} rejected (flagged), {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+    if n_kept < need:
+        raise DatasetError(
+            f"{name}: only {n_kept} of {need} poses got unflagged physics labels in {max_draws} draws "
+            f"({n_rejected} had a flagged action); the simulation is implausible too often for this "
+            f"configuration (see physics.PhysicsConfig and its checks)")
+    if any(r["hist"].dtype == np.float32 for r in kept):  # counts of the exact batches -> their values
+        for r in kept:
+            r["hist"] = r["hist"] if r["hist"].dtype == np.float32 else table[r["hist"]]
+    rows = {k: np.concatenate([r[k] for r in kept]) for k in kept[0]}
+    rej = {k: np.concatenate([r[k] for r in rejected]) for k in rejected[0]}
+    rows["draws"] = np.int32(n_kept + n_rejected)
+    rows["rejected"] = rej
+    return rows
+
+
+def _labeller_tag(labeller) -> str:
+    if labeller is None:
+        return "mjx"
+    return f"{getattr(labeller, '__module__', '?')}.{getattr(labeller, '__qualname__', type(labeller).__name__)}"
+
+
+def _cached(path: Path, digest: str, tag: str) -> bool:
+    """The file at `path` is a complete dataset of this hash and labeller (atomic writes: a file that
+    exists is complete, but it may be of another format version or labeller)."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            return (str(f["format"]) == FORMAT and str(f["config_hash"]) == digest
+                    and str(f["labeller"]) == tag)
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return False
+
+
+def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", progress: bool = True,
+                  labeller=None) -> Path:
+    """Builds the dataset of `cfg` (module docstring) into `cache_dir/<config_hash(cfg)>.npz` and returns
+    the path; an existing complete file of the same hash (and labeller) is returned without recomputing.
+
+    labeller: replaces `physics.make_labeller(cfg.physics)` (tests, other simulators): a function
+    (scene, pose (3,)) -> object with traversable, flagged, displacement, contact (and optionally
+    first_kind) of shape (A,), A = len(cfg.physics.angles_deg), jit/vmap-able. Its qualified name is
+    stored, and a cached file of another labeller is rebuilt. progress: one line per batch on stderr.
+    """
+    digest = config_hash(cfg)
+    tag = _labeller_tag(labeller)
+    path = Path(cache_dir) / f"{digest}.npz"
+    if path.exists() and _cached(path, digest, tag):
+        if progress:
+            print(f"data: reusing {path}", file=sys.stderr, flush=True)
+        return path
+    n_actions = len(cfg.physics.angles_deg)
+    step = _step_for(cfg, labeller)
+    table = histogram_table(cfg.perception)
+    room_keys, pose_keys = _keys(cfg.seed)
+    arrays = {}
+    has_kind = None
+    for name, need in zip(SPLITS, (cfg.train_poses, cfg.test_poses)):
+        scene = _draw_room(room_keys[name], cfg.perception.scene)
+        rows = _draw_split(name, step, scene, pose_keys[name], need, cfg, table, progress, n_actions)
+        has_kind = "first_kind" in rows
+        s = jax.tree.map(np.asarray, scene)
+        arrays.update({
+            f"{name}_dist": rows["dist"], f"{name}_hist": rows["hist"],
+            f"{name}_y": rows["traversable"].T.astype(np.uint8),
+            f"{name}_displacement": rows["displacement"].T, f"{name}_contact": rows["contact"].T,
+            f"{name}_poses": rows["poses"].astype(np.float32), f"{name}_present": rows["present"],
+            f"{name}_draw_index": rows["draw_index"], f"{name}_uncertified_rays": rows["uncertified_rays"],
+            f"{name}_inexact_rays": rows["inexact_rays"], f"{name}_draws": rows["draws"],
+            f"{name}_flagged_poses": rows["rejected"]["poses"].astype(np.float32),
+            f"{name}_flagged_actions": rows["rejected"]["actions"],
+            f"{name}_flagged_index": rows["rejected"]["index"],
+            f"{name}_scene_kind": s.kind.astype(np.int8), f"{name}_scene_size": s.size, f"{name}_scene_xy": s.xy,
+            f"{name}_scene_yaw": s.yaw, f"{name}_scene_valid": s.valid, f"{name}_scene_room_size": s.room_size,
+            f"{name}_scene_wall_height": s.wall_height})
+        if has_kind:
+            arrays[f"{name}_first_kind"] = rows["first_kind"].T
+    # One split with exact counts and one with float32 values would decode differently; unify.
+    if arrays["train_hist"].dtype != arrays["test_hist"].dtype:
+        for name in SPLITS:
+            h = arrays[f"{name}_hist"]
+            arrays[f"{name}_hist"] = h if h.dtype == np.float32 else table[h]
+    dev = jax.devices()[0]
+    arrays.update(format=np.array(FORMAT), config_json=np.array(json.dumps(cfg.to_dict(), sort_keys=True)),
+                  config_hash=np.array(digest), labeller=np.array(tag),
+                  versions_json=np.array(json.dumps(_versions(), sort_keys=True)),
+                  device=np.array(f"{dev.platform}: {dev.device_kind}"),
+                  actions_deg=np.asarray(cfg.physics.angles_deg, np.float32),
+                  expected=np.float32(cfg.physics.expected),
+                  success_fraction=np.float32(cfg.physics.success_fraction), hist_table=table)
+    savez_atomic(path, **arrays)
+    if progress:
+        print(f"data: wrote {path}", file=sys.stderr, flush=True)
+    return path
+
+
+# ----------------------------------------------------------------------------------------------
+# Reading
+
+@dataclasses.dataclass(frozen=True)
+class SplitInfo:
+    """What a split of a built dataset holds besides features and labels (numpy; A actions, n kept
+    poses, m rejected, N object slots).
+
+    poses (n, 3) x, y (m), yaw (rad); present (n, N) bool; displacement (A, n) m; contact (A, n) bool;
+    first_kind (A, n) int32 kind code of the first object touched, -1 none (None: not given by the
+    labeller); draw_index (n,); uncertified_rays, inexact_rays (n,); draws: poses drawn up to the last
+    kept one; flagged_poses (m, 3), flagged_actions (m, A) bool, flagged_index (m,): the rejected draws;
+    scene: the room as drawn (`scene.Scene` of numpy arrays).
+    """
+
+    poses: np.ndarray
+    present: np.ndarray
+    displacement: np.ndarray
+    contact: np.ndarray
+    first_kind: np.ndarray | None
+    draw_index: np.ndarray
+    uncertified_rays: np.ndarray
+    inexact_rays: np.ndarray
+    draws: int
+    flagged_poses: np.ndarray
+    flagged_actions: np.ndarray
+    flagged_index: np.ndarray
+    scene: Scene
+
+    @property
+    def resampled(self) -> int:
+        """Poses rejected for a flagged action (and replaced by further draws)."""
+        return int(len(self.flagged_index))
+
+    @property
+    def flagged_episodes(self) -> int:
+        return int(self.flagged_actions.sum())
+
+
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+    """Features and labels, numpy. X_train (n, d) float32; y_train (A, n) int32 in {0, 1} (1 =
+    traversable); X_test (n_test, d); y_test (A, n_test). train/test: `SplitInfo` (None for a user's
+    plain file); actions_deg (A,) or None; config: the DataConfig as a dict, config_hash, labeller (str),
+    or None; path: the file read."""
+
+    X_train: np.ndarray
+    y_train: np.ndarray
+    X_test: np.ndarray
+    y_test: np.ndarray
+    train: SplitInfo | None = None
+    test: SplitInfo | None = None
+    actions_deg: tuple[float, ...] | None = None
+    config: dict | None = None
+    config_hash: str | None = None
+    labeller: str | None = None
+    path: Path | None = None
+
+    def learn_data(self) -> LearnData:
+        """The checked `grid.LearnData` of these arrays."""
+        return LearnData.create(self.X_train, self.y_train, self.X_test, self.y_test)
+
+
+def decode_features(dist: np.ndarray, hist: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """(n, G*(3+H)) float32 feature rows from dist (n, G, 3) and hist (n, G, H) counts (or float32
+    values), in `featurize`'s order."""
+    values = hist if hist.dtype == np.float32 else table[hist]
+    return np.concatenate([dist.astype(np.float32), values], axis=-1).reshape(len(dist), -1)
+
+
+def _split(f, s: str) -> SplitInfo:
+    scene = Scene(kind=f[f"{s}_scene_kind"].astype(np.int32), size=f[f"{s}_scene_size"], xy=f[f"{s}_scene_xy"],
+                  yaw=f[f"{s}_scene_yaw"], valid=f[f"{s}_scene_valid"], room_size=f[f"{s}_scene_room_size"],
+                  wall_height=f[f"{s}_scene_wall_height"])
+    kind = f[f"{s}_first_kind"].astype(np.int32) if f"{s}_first_kind" in f.files else None
+    return SplitInfo(poses=f[f"{s}_poses"], present=f[f"{s}_present"], displacement=f[f"{s}_displacement"],
+                     contact=f[f"{s}_contact"], first_kind=kind, draw_index=f[f"{s}_draw_index"],
+                     uncertified_rays=f[f"{s}_uncertified_rays"], inexact_rays=f[f"{s}_inexact_rays"],
+                     draws=int(f[f"{s}_draws"]), flagged_poses=f[f"{s}_flagged_poses"],
+                     flagged_actions=f[f"{s}_flagged_actions"], flagged_index=f[f"{s}_flagged_index"], scene=scene)
+
+
+def load_dataset(path: str | Path) -> Dataset:
+    """Reads a file of `build_dataset` (module docstring) or a user's plain npz of X_train, y_train,
+    X_test, y_test. Raises DatasetError (one line) for a missing or unreadable file or missing arrays."""
+    path = Path(path)
+    try:
+        f = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, zipfile.BadZipFile) as e:
+        raise DatasetError(f"dataset {path} could not be read as npz: {e}") from None
+    with f:
+        if "format" in f.files:
+            fmt = str(f["format"])
+            _check(fmt == FORMAT, "dataset format", f"{FORMAT!r} (rebuild the dataset)", fmt)
+            table = f["hist_table"]
+            X = {s: decode_features(f[f"{s}_dist"], f[f"{s}_hist"], table) for s in SPLITS}
+            y = {s: f[f"{s}_y"].astype(np.int32) for s in SPLITS}
+            return Dataset(X_train=X["train"], y_train=y["train"], X_test=X["test"], y_test=y["test"],
+                           train=_split(f, "train"), test=_split(f, "test"),
+                           actions_deg=tuple(float(a) for a in f["actions_deg"]),
+                           config=json.loads(str(f["config_json"])), config_hash=str(f["config_hash"]),
+                           labeller=str(f["labeller"]), path=path)
+        missing = [k for k in ("X_train", "y_train", "X_test", "y_test") if k not in f.files]
+        if missing:
+            raise DatasetError(f"dataset {path} must hold arrays X_train, y_train, X_test, y_test "
+                               f"(missing: {', '.join(missing)})")
+        data = LearnData.create(f["X_train"], f["y_train"], f["X_test"], f["y_test"])  # checks shapes, labels
+        return Dataset(X_train=np.asarray(data.X_train), y_train=np.asarray(data.y_train),
+                       X_test=np.asarray(data.X_test), y_test=np.asarray(data.y_test), path=path)
+
+
+# ----------------------------------------------------------------------------------------------
+# Statistics
+
+def _rate(num, den):
+    return None if den == 0 else round(float(num) / float(den), 6)
+
+
+def label_stats(ds: Dataset) -> dict:
+    """JSON-ready label statistics.
+
+    traversable_rate: per action over train and test poses together, and per split; per_kind: for each
+    object kind (the kind of the first object the robot touched, "none" when it touched none) the
+    episodes, how many were traversable, the rate overall and per action (None where no episode);
+    {"available": False} when the dataset has no first_kind. flagged: per split the poses drawn, the
+    poses rejected for a flagged action (resampled) and the flagged episodes; scanner: rays beyond the
+    exact budget. Rates are fractions in [0, 1].
+    """
+    n_actions = ds.y_train.shape[0]
+    actions = list(ds.actions_deg) if ds.actions_deg is not None else list(range(n_actions))
+    y_all = np.concatenate([ds.y_train, ds.y_test], axis=1)
+    out = {"actions_deg": actions,
+           "poses": {"train": int(ds.y_train.shape[1]), "test": int(ds.y_test.shape[1])},
+           "traversable_rate": [_rate(r.sum(), r.size) for r in y_all],
+           "splits": {s: {"traversable_rate": [_rate(r.sum(), r.size) for r in y]}
+                      for s, y in (("train", ds.y_train), ("test", ds.y_test))}}
+    infos = {"train": ds.train, "test": ds.test}
+    if ds.train is None or ds.train.first_kind is None:
+        out["per_kind"] = {"available": False}
+    else:
+        kind = np.concatenate([ds.train.first_kind, ds.test.first_kind], axis=1)  # (A, n_all)
+        kinds = {}
+        for code, name in [(c, n) for c, n in enumerate(KIND_NAMES)] + [(-1, "none")]:
+            hit = kind == code
+            kinds[name] = {"episodes": int(hit.sum()), "traversable": int((y_all * hit).sum()),
+                           "rate": _rate((y_all * hit).sum(), hit.sum()),
+                           "rate_by_action": [_rate((y_all[a] * hit[a]).sum(), hit[a].sum()) for a in range(n_actions)]}
+        out["per_kind"] = {"available": True, "kinds": kinds}
+    if ds.train is None:
+        out["flagged"] = None
+        return out
+    out["flagged"] = {s: {"draws": i.draws, "resampled_poses": i.resampled, "flagged_episodes": i.flagged_episodes,
+                          "flagged_episode_rate": _rate(i.flagged_episodes, i.draws * n_actions)}
+                      for s, i in infos.items()}
+    out["flagged"]["total"] = {k: sum(out["flagged"][s][k] for s in SPLITS)
+                               for k in ("draws", "resampled_poses", "flagged_episodes")}
+    for s, i in infos.items():
+        out["splits"][s]["contact_rate"] = [_rate(c.sum(), c.size) for c in i.contact]
+        out["splits"][s]["mean_displacement"] = [round(float(d.mean()), 6) for d in i.displacement]
+    out["scanner"] = {"inexact_rays": int(sum(i.inexact_rays.sum() for i in infos.values())),
+                      "uncertified_rays": int(sum(i.uncertified_rays.sum() for i in infos.values()))}
+    return out

@@ -1,0 +1,234 @@
+"""Datasets: configuration checks and hash, the npz format and its exact feature round trip, flagged poses
+resampled, the cache, determinism, and one end-to-end build with the real MJX labeller checked against
+the physics (and C mj_step). A stand-in labeller (pure JAX, no MJX) keeps the other builds fast; all its
+builds share one compiled step (same perception, physics and batch)."""
+import dataclasses
+import json
+import typing
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from curiojax import dataset as D
+from curiojax import physics as ph
+from curiojax import scene as sc
+from curiojax.featurize import n_features
+
+
+def small_physics() -> ph.PhysicsConfig:
+    """One object slot (a box) per episode: the cheapest MJX model to compile."""
+    names = {f.name for f in dataclasses.fields(ph.PhysicsConfig)}
+    return ph.PhysicsConfig(slots=(1, 0, 0)) if "slots" in names else ph.PhysicsConfig(k_objects=1)
+
+
+TINY = D.DataConfig(train_poses=6, test_poses=4, objects=10, room_size=2.0, batch=4, physics=small_physics())
+A = len(TINY.physics.angles_deg)
+
+
+class FakeOutcome(typing.NamedTuple):
+    traversable: jax.Array
+    flagged: jax.Array
+    displacement: jax.Array
+    contact: jax.Array
+    first_kind: jax.Array
+
+
+def fake_labeller(scene, pose):
+    """Stand-in physics: action 3 is flagged when the robot stands at x > 0.25 m (or in any room over
+    2.9 m, so that such a room flags everything); even actions are traversable iff y <= 0 (odd ones iff
+    y > 0); a blocked action 'touches' the nearest object left within 0.6 m."""
+    a = jnp.arange(A)
+    flagged = (a == 3) & ((pose[0] > 0.25) | (scene.room_size > 2.9))
+    trav = ((a % 2 == 0) ^ (pose[1] > 0)) & ~flagged
+    d = jnp.where(scene.valid, jnp.linalg.norm(scene.xy - pose[:2], axis=-1), jnp.inf)
+    near = jnp.argmin(d)
+    kind = jnp.where(trav | (d[near] >= 0.6), -1, scene.kind[near]).astype(jnp.int32)
+    return FakeOutcome(trav, flagged, jnp.where(trav, 0.6, 0.1), kind >= 0, kind)
+
+
+def fake_rule(poses):
+    """(A, n) the labels fake_labeller gives unflagged poses (n, 3)."""
+    a = np.arange(A)[:, None]
+    return ((a % 2 == 0) ^ (poses[None, :, 1] > 0)).astype(np.int32)
+
+
+@pytest.fixture(scope="module")
+def fake_path(tmp_path_factory):
+    return D.build_dataset(TINY, tmp_path_factory.mktemp("cache"), progress=False, labeller=fake_labeller)
+
+
+def test_config_checks_and_hash():
+    for field, value in (("train_poses", 1), ("test_poses", 0), ("objects", 0), ("room_size", 0.5),
+                         ("batch", 0), ("seed", -1), ("objects", 2.5), ("train_poses", True)):
+        with pytest.raises(sc.ConfigError, match=f"^{field} must be"):
+            D.DataConfig(**{field: value})
+    with pytest.raises(sc.ConfigError, match="^physics must be"):
+        D.DataConfig(physics={"slots": [1, 0, 0]})
+    cfg = D.DataConfig(objects=12, room_size=2)
+    assert cfg.perception.scene.n_objects == 12 and cfg.perception.scene.room_size == 2.0
+    assert D.config_hash(cfg) == D.config_hash(D.DataConfig(objects=12, room_size=2.0))
+    assert len(D.config_hash(cfg)) == 16 and int(D.config_hash(cfg), 16) >= 0
+    changed = [D.DataConfig(objects=12, room_size=2.0, seed=1), D.DataConfig(objects=13, room_size=2.0),
+               D.DataConfig(objects=12, room_size=2.0, physics=small_physics()),
+               D.DataConfig(objects=12, room_size=2.0, train_poses=2999)]
+    assert len({D.config_hash(c) for c in changed} | {D.config_hash(cfg)}) == len(changed) + 1
+    json.dumps(cfg.to_dict())  # JSON-ready
+
+
+def test_file_format_and_resampling(fake_path):
+    ds = D.load_dataset(fake_path)
+    assert fake_path.name == f"{D.config_hash(TINY)}.npz" and ds.config_hash == D.config_hash(TINY)
+    assert ds.config == TINY.to_dict() and ds.labeller.endswith("fake_labeller")
+    f = np.load(fake_path, allow_pickle=False)
+    grids = 30 * 30
+    assert f["train_dist"].shape == (6, grids, 3) and f["train_dist"].dtype == np.float32
+    assert f["train_hist"].shape == (6, grids, 36) and f["train_hist"].dtype == np.uint8
+    # each of the two histograms (phi: 18 bins, theta: 18 bins) counts a grid's 144 pixels at most once
+    assert f["train_hist"][..., :18].sum(-1).max() <= 144 and f["train_hist"][..., 18:].sum(-1).max() <= 144
+    assert f["train_hist"][..., :18].sum(-1).max() >= 100  # most pixels of some grid have a normal
+    assert f["train_y"].dtype == np.uint8 and f["train_first_kind"].dtype == np.int8
+    assert ds.X_train.shape == (6, n_features()) == (6, 35100) and ds.X_test.shape == (4, 35100)
+    assert ds.X_train.dtype == np.float32 and ds.y_train.dtype == np.int32 and ds.y_test.shape == (A, 4)
+    # Labels are the labeller's, pose by pose; the robot stands in the room with objects cleared under it.
+    for info, y in ((ds.train, ds.y_train), (ds.test, ds.y_test)):
+        assert np.array_equal(y, fake_rule(info.poses))
+        assert info.present.shape == (len(info.poses), 10) and not np.any(info.present & ~info.scene.valid)
+        here = lambda p: sc.Scene(**{**info.scene.__dict__, "valid": info.present[p]})
+        assert all(bool(sc.footprint_clear(here(p), info.poses[p])) for p in range(len(info.poses)))
+    # Resampling: a pose is rejected iff its action 3 was flagged (x > 0.25 m); the kept ones are the first
+    # unflagged draws, and kept + rejected are exactly the draws examined.
+    for info, need in ((ds.train, 6), (ds.test, 4)):
+        assert np.all(info.poses[:, 0] <= 0.25) and np.all(info.flagged_poses[:, 0] > 0.25)
+        assert np.array_equal(info.flagged_actions, np.tile(np.arange(A) == 3, (info.resampled, 1)))
+        assert sorted(info.draw_index.tolist() + info.flagged_index.tolist()) == list(range(info.draws))
+        assert info.draws == need + info.resampled and info.draw_index[-1] == info.draws - 1
+    assert ds.train.resampled + ds.test.resampled >= 1  # the tiny rooms do reject poses (x > 0.25 is common)
+    # The two rooms are different draws of the same statistics.
+    assert not np.allclose(ds.train.scene.xy, ds.test.scene.xy)
+    assert ds.train.scene.kind.shape == ds.test.scene.kind.shape and float(ds.test.scene.room_size) == 2.0
+    stats = D.label_stats(ds)
+    json.dumps(stats)
+    assert stats["flagged"]["train"] == {"draws": ds.train.draws, "resampled_poses": ds.train.resampled,
+                                         "flagged_episodes": ds.train.resampled,
+                                         "flagged_episode_rate": round(ds.train.resampled / (ds.train.draws * A), 6)}
+    y_all = np.concatenate([ds.y_train, ds.y_test], 1)
+    assert stats["traversable_rate"] == [round(float(r.mean()), 6) for r in y_all]
+    kinds = stats["per_kind"]["kinds"]
+    assert sum(k["episodes"] for k in kinds.values()) == y_all.size
+    assert kinds["none"]["traversable"] == int(y_all.sum())  # the stand-in touches only when blocked
+    assert set(kinds) == {"box", "sphere", "upright cylinder", "lying cylinder", "none"}
+    learn = ds.learn_data()
+    assert learn.X_train.shape == (6, 35100) and learn.y_test.shape == (A, 4)
+
+
+def test_features_round_trip_exactly(fake_path):
+    """The stored rows decode to the very float32 features of the step (bit for bit); the stored poses
+    are those of the documented keys."""
+    ds = D.load_dataset(fake_path)
+    step = D._step_for(TINY, fake_labeller)
+    table = D.histogram_table(TINY.perception)
+    _, pose_keys = D._keys(TINY.seed)
+    scene = jax.tree.map(jnp.asarray, ds.train.scene)
+    out = jax.device_get(step(scene, pose_keys["train"], jnp.int32(0), table))
+    feats = out["feats"]
+    assert out["exact"].all()
+    for row, draw in enumerate(ds.train.draw_index):
+        if draw < TINY.batch:
+            assert np.array_equal(ds.X_train[row].view(np.uint32), feats[draw].view(np.uint32)), row
+    n = feats.shape[0]
+    hist = feats.reshape(n, 900, 39)[..., 3:]
+    assert np.any((hist > 0) & (hist < 1))  # real fractions, not only 0 and 1
+    counts = np.rint(hist * 144).astype(np.uint8)
+    back = D.decode_features(feats.reshape(n, 900, 39)[..., :3], counts, table)
+    assert np.array_equal(back.view(np.uint32), feats.view(np.uint32))
+    # Draw i of a split is placed with fold_in(the split's pose key, i), as `perceive` does it.
+    for row in (0, len(ds.train.poses) - 1):
+        key = jax.random.fold_in(pose_keys["train"], int(ds.train.draw_index[row]))
+        pose, here = jax.jit(sc.place_robot)(jax.random.split(key)[0], scene)
+        np.testing.assert_allclose(np.asarray(pose), ds.train.poses[row], atol=1e-6)
+        assert np.array_equal(np.asarray(here.valid), ds.train.present[row])
+
+
+def test_cache_is_reused_and_builds_are_deterministic(fake_path, tmp_path, monkeypatch):
+    mtime = fake_path.stat().st_mtime_ns
+    with monkeypatch.context() as m:
+        m.setattr(D, "_draw_split", lambda *a, **k: pytest.fail("recomputed a cached dataset"))
+        assert D.build_dataset(TINY, fake_path.parent, progress=False, labeller=fake_labeller) == fake_path
+    assert fake_path.stat().st_mtime_ns == mtime
+    again = D.build_dataset(TINY, tmp_path, progress=False, labeller=fake_labeller)
+    a, b = np.load(fake_path, allow_pickle=False), np.load(again, allow_pickle=False)
+    assert sorted(a.files) == sorted(b.files)
+    for k in a.files:
+        assert np.array_equal(a[k], b[k]), k
+    other = D.build_dataset(dataclasses.replace(TINY, seed=1), fake_path.parent, progress=False,
+                            labeller=fake_labeller)
+    assert other != fake_path and other.exists()
+    assert not np.array_equal(D.load_dataset(other).train.poses, D.load_dataset(fake_path).train.poses)
+    # A file of the same configuration but another labeller (or hash) is not taken for a cache hit.
+    tag = D._labeller_tag(fake_labeller)
+    assert D._cached(again, D.config_hash(TINY), tag) and not D._cached(again, D.config_hash(TINY), "mjx")
+    assert not D._cached(again, D.config_hash(dataclasses.replace(TINY, seed=1)), tag)
+
+
+def test_too_many_flagged_fails_cleanly(tmp_path, capsys):
+    cfg = dataclasses.replace(TINY, room_size=3.0)  # the stand-in flags every pose of a 3 m room
+    with pytest.raises(D.DatasetError, match=r"train: only 0 of 6 poses .* in 12 draws \(12 had a flagged"):
+        D.build_dataset(cfg, tmp_path, progress=True, labeller=fake_labeller)
+    assert list(tmp_path.iterdir()) == []  # nothing half-written
+    err = capsys.readouterr().err
+    assert "data: train batch 3/" in err and "0/6 poses kept, 12 rejected" in err
+
+
+def test_plain_user_file_and_bad_files(tmp_path):
+    rng = np.random.default_rng(0)
+    path = tmp_path / "mine.npz"
+    np.savez(path, X_train=rng.normal(size=(5, 4)), y_train=np.array([0, 1, 1, 0, 1]),
+             X_test=rng.normal(size=(3, 4)), y_test=np.array([1, 0, 1]))
+    ds = D.load_dataset(path)
+    assert ds.y_train.shape == (1, 5) and ds.X_train.dtype == np.float32 and ds.train is None
+    stats = D.label_stats(ds)
+    assert stats["per_kind"] == {"available": False} and stats["flagged"] is None
+    assert stats["traversable_rate"] == [0.625]
+    np.savez(tmp_path / "half.npz", X_train=np.zeros((5, 4)))
+    with pytest.raises(D.DatasetError, match="missing: y_train, X_test, y_test"):
+        D.load_dataset(tmp_path / "half.npz")
+    with pytest.raises(D.DatasetError, match="could not be read"):
+        D.load_dataset(tmp_path / "absent.npz")
+
+
+def test_stats_without_first_kind(fake_path):
+    ds = D.load_dataset(fake_path)
+    ds = dataclasses.replace(ds, train=dataclasses.replace(ds.train, first_kind=None))
+    assert D.label_stats(ds)["per_kind"] == {"available": False}
+
+
+def test_real_mjx_labels_end_to_end(tmp_path, capsys):
+    """Scans and MJX labels in one jitted step: the labels follow the physics' own rule and agree with C
+    mj_step on the same episodes. A 3 m room: the MJX model's walls stand at +-1.5 m whatever the room."""
+    cfg = D.DataConfig(train_poses=3, test_poses=2, objects=10, room_size=3.0, batch=3, physics=small_physics())
+    path = D.build_dataset(cfg, tmp_path, progress=True)
+    assert "data: train batch 1/" in capsys.readouterr().err
+    ds = D.load_dataset(path)
+    assert ds.labeller == "mjx" and ds.X_train.shape == (3, 35100) and ds.y_train.shape == (A, 3)
+    phys = cfg.physics
+    episodes = jax.jit(jax.vmap(lambda s, p, a: ph.make_episode(s, p, a, phys), in_axes=(None, None, 0)))
+    angles = jnp.deg2rad(jnp.asarray(phys.angles_deg, jnp.float32))
+    agree = total = 0
+    for info, y in ((ds.train, ds.y_train), (ds.test, ds.y_test)):
+        # traversable <=> displacement >= success_fraction * expected (kept poses have no flagged action)
+        assert np.array_equal(y, (info.displacement >= phys.success_fraction * phys.expected).astype(np.int32))
+        assert np.all(info.displacement < phys.expected + 0.05)  # never beyond the free drive
+        assert np.all(info.contact == (info.first_kind >= 0)) and np.all(np.isin(info.first_kind, (-1, 0)))  # a box slot only
+        for p in range(len(info.poses)):
+            here = sc.Scene(**{**info.scene.__dict__, "valid": info.present[p]})
+            eps = episodes(here, info.poses[p], angles)
+            for a in range(A):
+                ref = ph.reference_outcome(jax.tree.map(lambda v: v[a], eps), phys)
+                agree += bool(ref.traversable) == bool(y[a, p])
+                total += 1
+    assert agree >= 0.9 * total, (agree, total)  # 35 of 35 when written (boxes only: no oblique cylinders)
+    stats = D.label_stats(ds)
+    json.dumps(stats)
+    assert stats["flagged"]["total"]["draws"] >= 5 and stats["per_kind"]["available"]
