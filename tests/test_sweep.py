@@ -273,3 +273,33 @@ def test_report(cli_sweep, tmp_path):
     assert written == {"fig5.png", "report.md"}
     md = (only5 / "report.md").read_text()
     assert "Label statistics" in md and "flagged: 3" in md and "action 0 | 0.4" in md
+
+
+def test_run_end_to_end_with_a_stub_dataset(monkeypatch, small_toml, tmp_path, capsys):
+    """`curiojax run`: [data] -> dataset (stubbed: the physics is tested elsewhere) -> sweep -> report."""
+    from curiojax import dataset
+    built = []
+    stats = {"actions_deg": [0.0, 20.0], "traversable_rate": [0.4, 0.6],
+             "flagged": {"train": {"draws": 130, "flagged_episodes": 1}, "test": {"draws": 60, "flagged_episodes": 0}}}
+
+    class Stub:
+        def learn_data(self):
+            return LearnData.create(*_arrays(2))
+
+    monkeypatch.setattr(dataset, "build_dataset", lambda cfg, cache_dir, progress: built.append(cfg) or tmp_path / "d.npz")
+    monkeypatch.setattr(dataset, "load_dataset", lambda path: Stub())
+    monkeypatch.setattr(dataset, "label_stats", lambda ds: stats)
+    out = tmp_path / "run"
+    rc, err = _run_cli(capsys, "run", small_toml, "--out", out, "--cache", tmp_path / "cache")
+    assert rc == 0, err
+    assert built[0].train_poses == N and built[0].test_poses == N_TEST
+    assert (out / "label_stats.json").is_file() and (out / "fig6.png").is_file()
+    md = (out / "report.md").read_text()
+    assert "Traversable rate per action" in md and "| 1 (20°) | 0.6 |" in md and "Flagged episodes" in md
+    import json
+    assert json.loads((out / "config.json").read_text())["data_id"].startswith("dataset:")
+    # [data] that DataConfig refuses is named under data., before any data is built.
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SMALL.replace("train_poses = 120", "train_poses = 120\nroom_size = 1.2"))
+    rc, err = _run_cli(capsys, "run", bad, "--out", tmp_path / "bad")
+    assert rc == 2 and err.count("\n") == 1 and "data.room_size" in err and len(built) == 1
