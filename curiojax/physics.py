@@ -59,11 +59,36 @@ from curiojax import scene as sc
 from curiojax.mjcf import cylinder_mesh_vertices
 from curiojax.scene import ConfigError, RobotConfig, Scene
 
-TINY = 1e-3  # half-size (m) of a slot's unused geoms
 PARK_HEIGHT = 10.0  # (m) where empty slots float
 MESH_SEGMENTS = 16
+WALL_NAMES = ("wall_px", "wall_nx", "wall_py", "wall_ny")
+WALL_NORMALS = ((-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0))  # inward; wall i lies at -normal * room/2
 ROBOT_CLEARANCE = 0.01  # (m) the robot body's bottom above the floor
-_FLOOR, _WALL, _ROBOT, _OBJECT = 1, 2, 4, 4  # contype bits; conaffinity below says who meets whom
+# Contact routing: each geom's contype is its own bit and its conaffinity the bits of its partners, so a
+# pair collides exactly when it is listed in _PARTNERS (MuJoCo's rule is symmetric in the two geoms).
+_FLOOR, _WALL, _ROBOT, _BOX, _SPHERE, _CYL, _CYL_MESH = 1, 2, 4, 8, 16, 32, 64
+_PARTNERS = {
+    _FLOOR: _BOX | _SPHERE | _CYL_MESH,
+    _WALL: _ROBOT | _BOX | _SPHERE | _CYL_MESH,
+    _ROBOT: _WALL | _BOX | _SPHERE | _CYL_MESH,
+    _BOX: _FLOOR | _WALL | _ROBOT | _BOX | _SPHERE | _CYL_MESH,
+    _SPHERE: _FLOOR | _WALL | _ROBOT | _BOX | _SPHERE | _CYL,
+    _CYL: _SPHERE | _CYL,
+    _CYL_MESH: _FLOOR | _WALL | _ROBOT | _BOX,
+}
+
+
+def _con(bit: int) -> str:
+    return f'contype="{bit}" conaffinity="{_PARTNERS[bit]}"'
+
+
+
+GROUPS = ("box", "sphere", "cylinder")  # slot groups: one geom type each (cylinders as convex meshes)
+
+
+def kind_group(kind):
+    """Slot group (0 box, 1 sphere, 2 cylinder) of scene kind codes; upright and lying cylinders share one."""
+    return jnp.minimum(kind, 2) if isinstance(kind, jax.Array) else np.minimum(kind, 2)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,9 +99,12 @@ class PhysicsConfig:
     speed, drive_time: forward speed (m/s) and time driven after the turn (s); the expected displacement
         is speed * drive_time. turn_time: time of the turn phase (s), the same for every action.
     success_fraction: traversable when displacement >= success_fraction * expected.
-    k_objects: objects simulated per episode (those nearest the swept corridor). 8: with C mj_step on
-        48 random (100-object room, pose, action) episodes, K = 8 gave the label of all objects on 48,
-        K = 6 on 47, K = 4 on 46.
+    slots: object slots per episode (boxes, spheres, cylinders): the nearest objects of each group to the
+        action's swept corridor; K = sum(slots). Measured agreement with all objects in
+        `tests/test_physics.py` and the module docstring.
+    max_geom_pairs: MJX broad phase: of each group of same-type geom pairs only this many nearest (by
+        bounding sphere) are collided each step (-1: all). max_contact_points: contacts kept per step,
+        the deepest (-1: all). Both only shape the MJX model; C MuJoCo collides every pair.
     """
 
     angles_deg: tuple[float, ...] = (0.0, 20.0, -20.0, 40.0, -40.0, 60.0, -60.0)
@@ -84,7 +112,9 @@ class PhysicsConfig:
     drive_time: float = 2.0
     turn_time: float = 0.8
     success_fraction: float = 0.7
-    k_objects: int = 8
+    slots: tuple[int, int, int] = (3, 3, 4)
+    max_geom_pairs: int = 3
+    max_contact_points: int = 48
     timestep: float = 0.01
     iterations: int = 10
     robot_mass: float = 22.0
@@ -107,13 +137,27 @@ class PhysicsConfig:
         _c(0.1 <= self.drive_time <= 20.0, "drive_time", "in [0.1, 20] s", self.drive_time)
         _c(0.05 <= self.turn_time <= 10.0, "turn_time", "in [0.05, 10] s", self.turn_time)
         _c(0.0 < self.success_fraction <= 1.0, "success_fraction", "in (0, 1]", self.success_fraction)
-        _c(isinstance(self.k_objects, int) and 1 <= self.k_objects <= 128, "k_objects", "an integer in [1, 128]",
-           self.k_objects)
+        _c(len(self.slots) == 3 and all(isinstance(n, int) and 0 <= n <= 64 for n in self.slots)
+           and sum(self.slots) >= 1, "slots", "3 integers (boxes, spheres, cylinders) in [0, 64], sum >= 1",
+           self.slots)
+        for name in ("max_geom_pairs", "max_contact_points"):
+            v = getattr(self, name)
+            _c(isinstance(v, int) and (v == -1 or v >= 1), name, "-1 (all) or an integer >= 1", v)
         _c(0.001 <= self.timestep <= 0.02, "timestep", "in [0.001, 0.02] s", self.timestep)
         for name in ("robot_mass", "drive_force", "lateral_force", "turn_torque", "object_mass"):
             _c(getattr(self, name) > 0, name, "positive", getattr(self, name))
         _c(0.0 <= self.friction <= 5.0, "friction", "in [0, 5]", self.friction)
         _c(0.0 <= self.robot_friction <= 5.0, "robot_friction", "in [0, 5]", self.robot_friction)
+
+    @property
+    def k_objects(self) -> int:
+        """K: object slots of an episode."""
+        return sum(self.slots)
+
+    @property
+    def slot_group(self) -> np.ndarray:
+        """(K,) group of each slot: boxes first, then spheres, then cylinders."""
+        return np.repeat(np.arange(3), self.slots)
 
     @property
     def expected(self) -> float:
@@ -132,18 +176,20 @@ class PhysicsConfig:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Episode:
-    """The physical parameters of one episode (leading batch axes allowed), K object slots.
+    """The physical parameters of one episode (leading batch axes allowed), K object slots in the order
+    of `PhysicsConfig.slot_group`.
 
     robot_xy: (2,) start (m). heading: () final heading (rad). turn: () turn in place (rad).
-    active: (K,) slot holds an object. kind: (K,) kind code. half: (K, 3) box half-sizes, or (r, r, L/2)
-    for round kinds (m). pos: (K, 3) centres (m). quat: (K, 4) orientations (w, x, y, z).
-    room_size: () m.
+    active: (K,) slot holds an object. index: (K,) the object's slot in the scene (0 where inactive).
+    kind: (K,) kind code. half: (K, 3) box half-sizes, or (r, r, L/2) for round kinds (m).
+    pos: (K, 3) centres (m). quat: (K, 4) orientations (w, x, y, z). room_size: () m.
     """
 
     robot_xy: jax.Array
     heading: jax.Array
     turn: jax.Array
     active: jax.Array
+    index: jax.Array
     kind: jax.Array
     half: jax.Array
     pos: jax.Array
@@ -157,16 +203,22 @@ class Outcome:
     """Result of episodes (leading batch axes as the input).
 
     traversable: bool. displacement: robot travel along the heading (m). lateral: across it (m).
-    contact: the robot touched an object. flagged: implausible state, no label. object_travel: (K,) how
-    far each object's centre moved on the floor (m). sim_time: simulated seconds.
+    contact: the robot touched an object. first_kind: kind code of the first object it touched (-1: none).
+    flagged: implausible state, no label. object_travel: (K,) how far each object's centre moved on the
+    floor (m). robot_pose: (3,) final (x, y, yaw) in the world (m, rad). object_pos: (K, 3) final centres
+    (m); object_quat: (K, 4) final orientations. sim_time: simulated seconds.
     """
 
     traversable: jax.Array
     displacement: jax.Array
     lateral: jax.Array
     contact: jax.Array
+    first_kind: jax.Array
     flagged: jax.Array
     object_travel: jax.Array
+    robot_pose: jax.Array
+    object_pos: jax.Array
+    object_quat: jax.Array
     sim_time: jax.Array
 
 
@@ -202,23 +254,34 @@ def corridor_distance(scene: Scene, pose: jax.Array, heading: jax.Array, length:
 
 
 def make_episode(scene: Scene, pose: jax.Array, angle: jax.Array, config: PhysicsConfig = PhysicsConfig()) -> Episode:
-    """The episode of action `angle` (rad) from `pose` (x, y, yaw) in `scene`: the K objects nearest the
-    corridor swept by the robot's centre (drive distance plus the robot's half-diagonal). Pure."""
+    """The episode of action `angle` (rad) from `pose` (x, y, yaw) in `scene`: per slot group, the objects
+    nearest the corridor swept by the robot's centre (drive distance plus the robot's half-diagonal). Pure."""
     heading = pose[2] + angle
     reach = config.expected + 0.5 * math.hypot(RobotConfig().length, RobotConfig().width)
     gap = corridor_distance(scene, pose, heading, reach)
-    k = min(config.k_objects, scene.n_slots)
-    _, idx = jax.lax.top_k(-gap, k)
-    active = jnp.isfinite(gap[idx])
-    if k < config.k_objects:
-        pad = config.k_objects - k
-        idx = jnp.concatenate([idx, jnp.zeros(pad, idx.dtype)])
-        active = jnp.concatenate([active, jnp.zeros(pad, bool)])
-    half = 0.5 * scene.size[idx]
-    kind = scene.kind[idx]
+    group = kind_group(scene.kind)
+    idx, active = [], []
+    for g, n in enumerate(config.slots):
+        if n == 0:
+            continue
+        mine = jnp.where(group == g, gap, jnp.inf)
+        take = min(n, scene.n_slots)
+        _, i = jax.lax.top_k(-mine, take)
+        a = jnp.isfinite(mine[i])
+        if take < n:
+            i = jnp.concatenate([i, jnp.zeros(n - take, i.dtype)])
+            a = jnp.concatenate([a, jnp.zeros(n - take, bool)])
+        idx.append(i)
+        active.append(a)
+    idx, active = jnp.concatenate(idx), jnp.concatenate(active)
+    idx = jnp.where(active, idx, 0)
+    slot_group = jnp.asarray(config.slot_group)
+    # an inactive slot still needs a kind of its own group, so that its inertia and geom stay well defined
+    kind = jnp.where(active, scene.kind[idx], slot_group)
+    half = jnp.where(active[:, None], 0.5 * scene.size[idx], 0.05)
     return Episode(robot_xy=pose[:2], heading=heading, turn=jnp.asarray(angle, jnp.float32), active=active,
-                   kind=kind, half=half, pos=sc.centre(scene)[idx], quat=_quat_of(sc.rotation(scene)[idx]),
-                   room_size=scene.room_size)
+                   index=idx, kind=kind, half=half, pos=sc.centre(scene)[idx],
+                   quat=_quat_of(sc.rotation(scene)[idx]), room_size=scene.room_size)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -235,45 +298,41 @@ def _inertia(kind, half, mass):
     return jnp.where((kind == sc.BOX)[..., None], box, jnp.where((kind == sc.SPHERE)[..., None], sphere, cyl))
 
 
-def _slot_sizes(ep: Episode):
-    """Per slot (K, 3) half-sizes of the box geom, sphere geom and mesh scale; unused ones are TINY."""
-    is_box, is_sph = ep.kind == sc.BOX, ep.kind == sc.SPHERE
-    is_cyl = ~is_box & ~is_sph
-    tiny = jnp.full_like(ep.half, TINY)
-    pick = lambda m: jnp.where((m & ep.active)[:, None], ep.half, tiny)
-    return pick(is_box), pick(is_sph), pick(is_cyl)
-
-
 def _heading_quat(heading):
     return jnp.stack([jnp.cos(heading / 2), 0.0 * heading, 0.0 * heading, jnp.sin(heading / 2)], -1)
 
 
-def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) -> str:
-    """MJCF XML of one (unbatched) episode, or of the template (every slot empty, unit meshes) when ep is
-    None. The MJX path compiles the template once and writes each episode into its leaves
-    (`episode_model`); the C reference compiles this XML per episode."""
+def _park(config: PhysicsConfig):
+    """(K, 3) where empty slots float: 10 m up, 1 m apart, out of every broad phase."""
     k = config.k_objects
+    return jnp.stack([jnp.zeros(k), jnp.zeros(k), PARK_HEIGHT + jnp.arange(k, dtype=jnp.float32)], -1)
+
+
+def _template(config: PhysicsConfig) -> Episode:
+    k = config.k_objects
+    return Episode(robot_xy=jnp.zeros(2), heading=jnp.float32(0), turn=jnp.float32(0), active=jnp.zeros(k, bool),
+                   index=jnp.zeros(k, jnp.int32), kind=jnp.asarray(config.slot_group, jnp.int32),
+                   half=jnp.full((k, 3), 0.05), pos=_park(config), quat=jnp.tile(jnp.array([1.0, 0, 0, 0]), (k, 1)),
+                   room_size=jnp.float32(3.0))
+
+
+def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) -> str:
+    """MJCF XML of one (unbatched) episode, or of the template (every slot parked, unit meshes) when ep is
+    None. The MJX path compiles the template once and writes each episode into its leaves
+    (`make_simulator`); the C reference compiles this XML per episode."""
+    template = ep is None
+    e = jax.tree.map(np.asarray, _template(config) if template else ep)
     rl, rw, rh = RobotConfig().length, RobotConfig().width, RobotConfig().height
-    if ep is None:
-        ep = Episode(robot_xy=jnp.zeros(2), heading=jnp.float32(0), turn=jnp.float32(0), active=jnp.zeros(k, bool),
-                     kind=jnp.zeros(k, jnp.int32), half=jnp.ones((k, 3)), pos=jnp.zeros((k, 3)),
-                     quat=jnp.tile(jnp.array([1.0, 0, 0, 0]), (k, 1)), room_size=jnp.float32(3.0))
-        scales = [np.ones((k, 3))] * 3
-        template = True
-    else:
-        scales = [np.asarray(s, np.float64) for s in _slot_sizes(ep)]
-        template = False
-    e = jax.tree.map(np.asarray, ep)
     half = float(e.room_size) / 2
     unit = cylinder_mesh_vertices(MESH_SEGMENTS)
     f = lambda v: " ".join(f"{x:.9g}" for x in np.ravel(v))
     assets = ['<material name="plain" rgba=".7 .7 .7 1"/>']
-    world = [f'<geom name="floor" type="plane" size="{half} {half} 0.1" contype="{_FLOOR}" conaffinity="0" '
+    world = [f'<geom name="floor" type="plane" size="{half} {half} 0.1" {_con(_FLOOR)} '
              f'material="plain"/>']
-    for name, pos, axis in (("wall_px", (half, 0, 0.5), (-1, 0, 0)), ("wall_nx", (-half, 0, 0.5), (1, 0, 0)),
-                            ("wall_py", (0, half, 0.5), (0, -1, 0)), ("wall_ny", (0, -half, 0.5), (0, 1, 0))):
+    for name, axis in zip(WALL_NAMES, WALL_NORMALS):
+        pos = -half * np.asarray(axis, float) + np.array([0.0, 0.0, 0.5])
         world.append(f'<geom name="{name}" type="plane" size="{half} 0.5 0.1" pos="{f(pos)}" zaxis="{f(axis)}" '
-                     f'contype="{_WALL}" conaffinity="0"/>')
+                     f'{_con(_WALL)}/>')
     hq = np.asarray(_heading_quat(e.heading))
     world.append(
         f'<body name="robot" pos="{f(e.robot_xy)} {rh / 2 + ROBOT_CLEARANCE}" quat="{f(hq)}">'
@@ -281,30 +340,39 @@ def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) ->
         f'<joint name="yaw" type="hinge" axis="0 0 1"/>'
         f'<inertial pos="0 0 0" mass="{config.robot_mass}" '
         f'diaginertia="{f(config.robot_mass / 12 * np.array([rw**2 + rh**2, rl**2 + rh**2, rl**2 + rw**2]))}"/>'
-        f'<geom name="robot" type="box" size="{rl / 2} {rw / 2} {rh / 2}" contype="{_ROBOT}" '
-        f'conaffinity="{_WALL | _OBJECT}" friction="{config.robot_friction}" priority="1"/></body>')
+        f'<geom name="robot" type="box" size="{rl / 2} {rw / 2} {rh / 2}" {_con(_ROBOT)} '
+        f'friction="{config.robot_friction}" priority="1"/></body>')
     inertia = np.asarray(_inertia(e.kind, e.half, config.object_mass))
-    for i in range(k):
+    park = np.asarray(_park(config))
+    fr = f'friction="{config.friction}"'
+    for i, g in enumerate(config.slot_group):
         active = bool(e.active[i])
-        pos = e.pos[i] if active else np.array([0.0, 0.0, PARK_HEIGHT + i])
+        pos = e.pos[i] if active else park[i]
         quat = e.quat[i] if active else np.array([1.0, 0, 0, 0])
-        box, sph, cyl = (s[i] for s in scales)
-        assets.append(f'<mesh name="cyl{i}" vertex="{f(unit * cyl)}"/>')
-        con = f'contype="{_OBJECT}" conaffinity="{_FLOOR | _WALL | _OBJECT}" friction="{config.friction}"'
+        h = e.half[i] if not template else np.ones(3)
+        if g == 0:
+            geom = f'<geom name="obj{i}" type="box" size="{f(h)}" {_con(_BOX)} {fr}/>'
+        elif g == 1:
+            geom = f'<geom name="obj{i}" type="sphere" size="{h[0]:.9g}" {_con(_SPHERE)} {fr}/>'
+        else:
+            assets.append(f'<mesh name="cyl{i}" vertex="{f(unit * h)}"/>')
+            geom = (f'<geom name="obj{i}" type="mesh" mesh="cyl{i}" {_con(_CYL_MESH)} {fr}/>'
+                    f'<geom name="cyl{i}" type="cylinder" size="{h[0]:.9g} {h[2]:.9g}" {_con(_CYL)} {fr}/>')
         world.append(
-            f'<body name="obj{i}" pos="{f(pos)}" quat="{f(quat)}" gravcomp="{0 if active and not template else 1}">'
+            f'<body name="obj{i}" pos="{f(pos)}" quat="{f(quat)}" gravcomp="{1 if template or not active else 0}">'
             f'<freejoint/><inertial pos="0 0 0" mass="{config.object_mass}" diaginertia="{f(inertia[i])}"/>'
-            f'<geom name="box{i}" type="box" size="{f(box)}" {con}/>'
-            f'<geom name="sph{i}" type="sphere" size="{sph[0]:.9g}" {con}/>'
-            f'<geom name="cyl{i}" type="mesh" mesh="cyl{i}" {con}/></body>')
+            f'{geom}</body>')
     servo = lambda joint, kv, lim: (f'<velocity joint="{joint}" kv="{kv}" forcelimited="true" '
                                     f'forcerange="{-lim} {lim}"/>')
     acts = (servo("fwd", 400, config.drive_force) + servo("lat", 400, config.lateral_force)
             + servo("yaw", 20, config.turn_torque))
+    custom = "".join(f'<numeric name="{n}" data="{getattr(config, n)}"/>'
+                     for n in ("max_geom_pairs", "max_contact_points") if getattr(config, n) > 0)
     return (f'<mujoco>\n<compiler inertiafromgeom="false"/>\n'
             f'<option timestep="{config.timestep}" solver="Newton" iterations="{config.iterations}" '
             f'ls_iterations="{2 * config.iterations}"/>\n'
-            f'<asset>\n' + "\n".join(assets) + "\n</asset>\n<worldbody>\n" + "\n".join(world)
+            + (f"<custom>{custom}</custom>\n" if custom else "")
+            + f'<asset>\n' + "\n".join(assets) + "\n</asset>\n<worldbody>\n" + "\n".join(world)
             + f"\n</worldbody>\n<actuator>{acts}</actuator>\n</mujoco>\n")
 
 
@@ -317,9 +385,7 @@ def controls(ep: Episode, t: jax.Array, config: PhysicsConfig) -> jax.Array:
 
 def initial_qpos(ep: Episode, config: PhysicsConfig) -> jax.Array:
     """(3 + 7K,) start state: the robot's frame faces the final heading, so its hinge starts at -turn."""
-    park = jnp.stack([jnp.zeros(config.k_objects), jnp.zeros(config.k_objects),
-                      PARK_HEIGHT + jnp.arange(config.k_objects)], -1)
-    pos = jnp.where(ep.active[:, None], ep.pos, park)
+    pos = jnp.where(ep.active[:, None], ep.pos, _park(config))
     quat = jnp.where(ep.active[:, None], ep.quat, jnp.array([1.0, 0, 0, 0]))
     return jnp.concatenate([jnp.stack([0.0, 0.0, -ep.turn]), jnp.concatenate([pos, quat], -1).ravel()])
 
@@ -333,6 +399,18 @@ def _too_fast(qvel: jax.Array, config: PhysicsConfig, xp=jnp) -> jax.Array:
     return (xp.max(lin) > config.max_speed) | (xp.max(ang) > config.max_spin)
 
 
+def _final_pose(ep: Episode, qpos, xp=jnp):
+    """(3,) the robot's world (x, y, yaw) from its joint state (fwd, lat, yaw in the heading frame)."""
+    c, s = xp.cos(ep.heading), xp.sin(ep.heading)
+    return xp.stack([ep.robot_xy[0] + c * qpos[0] - s * qpos[1], ep.robot_xy[1] + s * qpos[0] + c * qpos[1],
+                     ep.heading + qpos[2]])
+
+
+def _first_kind(ep: Episode, touch_step, n_steps, xp=jnp):
+    first = xp.argmin(touch_step)
+    return xp.where(touch_step[first] < n_steps, ep.kind[first], -1).astype(xp.int32)
+
+
 def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0):
     """Compiles the template once and returns `simulate(ep) -> Outcome` (pure, jit/vmap-able), or with
     trace_every > 0 `simulate(ep) -> (Outcome, robot_xy (T, 2), object_xy (T, K, 2))` sampled every
@@ -342,39 +420,44 @@ def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0
     mj = mujoco.MjModel.from_xml_string(episode_mjcf(None, config))
     base = mjx.put_model(mj)
     k = config.k_objects
+    group = config.slot_group
     gid = lambda n: mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, n)
-    box_g = np.array([gid(f"box{i}") for i in range(k)])
-    sph_g = np.array([gid(f"sph{i}") for i in range(k)])
-    cyl_g = np.array([gid(f"cyl{i}") for i in range(k)])
+    obj_g = np.array([gid(f"obj{i}") for i in range(k)])
+    box_s, sph_s, cyl_s = (np.flatnonzero(group == g) for g in range(3))
+    prim_g = np.array([gid(f"cyl{i}") for i in cyl_s], int)
+    wall_g = np.array([gid(n) for n in WALL_NAMES])
     robot_g = gid("robot")
     robot_b = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, "robot")
     obj_b = np.array([mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, f"obj{i}") for i in range(k)])
-    mesh_ids = [int(mj.geom_dataid[g]) for g in cyl_g]
+    mesh_ids = [int(mj.geom_dataid[obj_g[i]]) for i in cyl_s]
     unit_mesh = [base._impl.mesh_convex[m] for m in mesh_ids]
     data0 = mjx.make_data(base)
+    n_steps = config.n_steps
 
     def model_for(ep: Episode):
-        box, sph, cyl = _slot_sizes(ep)
-        size = base.geom_size.at[box_g].set(box).at[sph_g].set(sph).at[cyl_g].set(cyl)
-        rb = base.geom_rbound.at[box_g].set(jnp.linalg.norm(box, axis=-1)).at[sph_g].set(sph[:, 0])
-        rb = rb.at[cyl_g].set(jnp.linalg.norm(cyl[:, 1:], axis=-1))
-        inertia = _inertia(ep.kind, ep.half, config.object_mass)
-        inertia = jnp.where(ep.active[:, None], inertia, 1.0)
-        body_inertia = base.body_inertia.at[obj_b].set(inertia)
+        half = ep.half
+        rb = jnp.where(group == 0, jnp.linalg.norm(half, axis=-1),
+                       jnp.where(group == 1, half[:, 0], jnp.linalg.norm(half[:, 1:], axis=-1)))
+        size = base.geom_size.at[obj_g[box_s]].set(half[box_s]).at[obj_g[sph_s]].set(half[sph_s])
+        size = size.at[prim_g].set(half[cyl_s][:, jnp.array([0, 2, 2])])
+        inertia = jnp.where(ep.active[:, None], _inertia(ep.kind, half, config.object_mass), 1.0)
         inv = base.body_invweight0.at[obj_b].set(
             jnp.stack([jnp.full(k, 1 / config.object_mass), jnp.mean(1 / inertia, -1)], -1))
-        grav = base.body_gravcomp.at[obj_b].set(jnp.where(ep.active, 0.0, 1.0))
-        body_pos = base.body_pos.at[robot_b].set(jnp.concatenate([ep.robot_xy, base.body_pos[robot_b, 2:]]))
-        body_quat = base.body_quat.at[robot_b].set(_heading_quat(ep.heading))
+        mx = base.replace(
+            geom_size=size, geom_rbound=base.geom_rbound.at[obj_g].set(rb).at[prim_g].set(rb[cyl_s]),
+            body_inertia=base.body_inertia.at[obj_b].set(inertia), body_invweight0=inv,
+            body_gravcomp=base.body_gravcomp.at[obj_b].set(jnp.where(ep.active, 0.0, 1.0)),
+            body_pos=base.body_pos.at[robot_b].set(jnp.concatenate([ep.robot_xy, base.body_pos[robot_b, 2:]])),
+            body_quat=base.body_quat.at[robot_b].set(_heading_quat(ep.heading)),
+            geom_pos=base.geom_pos.at[wall_g].set(jnp.asarray(WALL_NORMALS) * -0.5 * ep.room_size
+                                                  + jnp.array([0.0, 0.0, 0.5])))
         meshes = list(base._impl.mesh_convex)
-        for i, m in enumerate(mesh_ids):
-            s = cyl[i]
-            u = unit_mesh[i]
+        for j, m in enumerate(mesh_ids):
+            s = half[cyl_s[j]]
+            u = unit_mesh[j]
             n = u.face_normal / s
             meshes[m] = u.replace(vert=u.vert * s, face=u.face * s,
                                   face_normal=n / jnp.linalg.norm(n, axis=-1, keepdims=True))
-        mx = base.replace(geom_size=size, geom_rbound=rb, body_inertia=body_inertia, body_invweight0=inv,
-                          body_gravcomp=grav, body_pos=body_pos, body_quat=body_quat)
         return mx.tree_replace({"_impl.mesh_convex": tuple(meshes)})
 
     def simulate(ep: Episode):
@@ -384,27 +467,30 @@ def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0
         xy0 = jnp.where(ep.active[:, None], ep.pos[:, :2], 0.0)
 
         def body(carry, step):
-            d, contact, bad = carry
+            d, touch_step, bad = carry
             d = d.replace(ctrl=controls(ep, step * config.timestep, config))
             d = mjx.step(mx, d)
-            dist = d._impl.contact.dist
-            contact = contact | jnp.any(jnp.any(d._impl.contact.geom == robot_g, -1) & (dist < 1e-3))
+            geom, dist = d._impl.contact.geom, d._impl.contact.dist
+            robot_hit = jnp.any(geom == robot_g, -1) & (dist < 1e-3)                          # (ncon,)
+            hit = jnp.any(robot_hit[:, None] & jnp.any(geom[:, :, None] == obj_g, 1), 0)      # (K,)
+            touch_step = jnp.where(hit & (touch_step == n_steps), step, touch_step)
             obj = d.xpos[obj_b]
             bad = bad | ~jnp.all(jnp.isfinite(d.qpos)) | ~jnp.all(jnp.isfinite(d.qvel)) | _too_fast(d.qvel, config)
             bad = bad | (jnp.min(dist) < -config.max_penetration)
             bad = bad | jnp.any(ep.active & ((obj[:, 2] > z0 + config.max_rise) | (obj[:, 2] < 0.0)))
-            out = None
-            if trace_every:
-                out = (d.xpos[robot_b, :2], obj[:, :2])
-            return (d, contact, bad), out
+            out = (d.xpos[robot_b, :2], obj[:, :2]) if trace_every else None
+            return (d, touch_step, bad), out
 
-        (d, contact, bad), trace = jax.lax.scan(body, (d, jnp.bool_(False), jnp.bool_(False)),
-                                                jnp.arange(config.n_steps))
+        init = (d, jnp.full(k, n_steps, jnp.int32), jnp.bool_(False))
+        (d, touch_step, bad), trace = jax.lax.scan(body, init, jnp.arange(n_steps))
         disp, lat = d.qpos[0], d.qpos[1]
         travel = jnp.where(ep.active, jnp.linalg.norm(d.xpos[obj_b, :2] - xy0, axis=-1), 0.0)
+        free = d.qpos[3:].reshape(k, 7)
         out = Outcome(traversable=~bad & (disp >= config.success_fraction * config.expected),
-                      displacement=disp, lateral=lat, contact=contact, flagged=bad, object_travel=travel,
-                      sim_time=jnp.float32(config.n_steps * config.timestep))
+                      displacement=disp, lateral=lat, contact=jnp.any(touch_step < n_steps),
+                      first_kind=_first_kind(ep, touch_step, n_steps), flagged=bad, object_travel=travel,
+                      robot_pose=_final_pose(ep, d.qpos), object_pos=free[:, :3], object_quat=free[:, 3:],
+                      sim_time=jnp.float32(n_steps * config.timestep))
         if trace_every:
             rxy, oxy = trace
             return out, rxy[::trace_every], oxy[::trace_every]
@@ -444,18 +530,22 @@ def reference_outcome(ep: Episode, config: PhysicsConfig = PhysicsConfig()) -> O
     d = mujoco.MjData(mj)
     e = jax.tree.map(np.asarray, ep)
     d.qpos[:] = np.asarray(initial_qpos(ep, config))
-    k = config.k_objects
+    k, n_steps = config.k_objects, config.n_steps
     robot_g = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, "robot")
+    obj_g = np.array([mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, f"obj{i}") for i in range(k)])
     obj_b = [mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, f"obj{i}") for i in range(k)]
     z0 = e.pos[:, 2]
-    contact = bad = False
-    ctrls = np.asarray(jax.vmap(lambda t: controls(ep, t, config))(jnp.arange(config.n_steps) * config.timestep))
-    for step in range(config.n_steps):
+    bad = False
+    touch_step = np.full(k, n_steps)
+    ctrls = np.asarray(jax.vmap(lambda t: controls(ep, t, config))(jnp.arange(n_steps) * config.timestep))
+    for step in range(n_steps):
         d.ctrl[:] = ctrls[step]
         mujoco.mj_step(mj, d)
         if d.ncon:
             geom, dist = d.contact.geom[:d.ncon], d.contact.dist[:d.ncon]
-            contact |= bool(((geom == robot_g).any(1) & (dist < 1e-3)).any())
+            robot_hit = (geom == robot_g).any(1) & (dist < 1e-3)
+            hit = (robot_hit[:, None] & (geom[:, :, None] == obj_g).any(1)).any(0)
+            touch_step = np.where(hit & (touch_step == n_steps), step, touch_step)
             bad |= bool(dist.min() < -config.max_penetration)
         obj = d.xpos[obj_b]
         bad |= not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
@@ -464,9 +554,12 @@ def reference_outcome(ep: Episode, config: PhysicsConfig = PhysicsConfig()) -> O
     disp, lat = float(d.qpos[0]), float(d.qpos[1])
     xy0 = np.where(e.active[:, None], e.pos[:, :2], 0.0)
     travel = np.where(e.active, np.linalg.norm(d.xpos[obj_b, :2] - xy0, axis=-1), 0.0)
+    free = d.qpos[3:].reshape(k, 7)
     return Outcome(traversable=np.bool_(not bad and disp >= config.success_fraction * config.expected),
-                   displacement=np.float64(disp), lateral=np.float64(lat), contact=np.bool_(contact),
-                   flagged=np.bool_(bad), object_travel=travel, sim_time=np.float64(config.n_steps * config.timestep))
+                   displacement=np.float64(disp), lateral=np.float64(lat), contact=np.bool_((touch_step < n_steps).any()),
+                   first_kind=np.int32(_first_kind(e, touch_step, n_steps, np)), flagged=np.bool_(bad),
+                   object_travel=travel, robot_pose=_final_pose(e, d.qpos, np), object_pos=free[:, :3].copy(),
+                   object_quat=free[:, 3:].copy(), sim_time=np.float64(n_steps * config.timestep))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -476,7 +569,7 @@ def label_command(args) -> int:
     """`curiojax label`: the seven actions' labels of a JSON scene and pose as one JSON object on stdout,
     and/or (--out) a picture of the simulated paths of a random (or the given) room and pose."""
     import json
-    config = PhysicsConfig(k_objects=args.k)
+    config = PhysicsConfig(slots=tuple(args.slots)) if args.slots else PhysicsConfig()
     if args.scene:
         if args.pose is None:
             raise ConfigError("--pose X Y YAW must be given with --scene")
@@ -501,7 +594,7 @@ def label_command(args) -> int:
                 "flagged": bool(o.flagged[i]), "contact": bool(o.contact[i])}
                for i, a in enumerate(config.angles_deg)]
     print(json.dumps({"actions": actions, "pose": [round(float(v), 6) for v in np.asarray(pose)],
-                      "k_objects": config.k_objects, "sim_time_s": float(o.sim_time[0]),
+                      "slots": list(config.slots), "sim_time_s": float(o.sim_time[0]),
                       "success_fraction": config.success_fraction}))
     if args.out:
         _draw_paths(args.out, scene, pose, eps, o, trace, config)

@@ -1,5 +1,5 @@
 """Physics labels: canonical one-object scenes (MJX), MJX against C mj_step, K nearest objects against
-all, flags. One MJX compile (K = 1) serves the whole module; the rest is C MuJoCo."""
+all, flags. One MJX compile (one slot per kind) serves the whole module; the rest is C MuJoCo."""
 import math
 
 import jax
@@ -10,7 +10,7 @@ import pytest
 from curiojax import physics as ph
 from curiojax import scene as sc
 
-CFG = ph.PhysicsConfig(k_objects=1)
+CFG = ph.PhysicsConfig(slots=(1, 1, 1))
 ROBOT_X = -0.8  # the robot starts here facing +x; the room is 3 m, so 2.3 m of floor lie ahead
 
 
@@ -56,9 +56,13 @@ def mjx_outcomes():
     eps = [ph.make_episode(s, POSE, jnp.float32(math.radians(a)), CFG) for _, s, a, _ in CASES]
     wall = ph.make_episode(one_object(sc.SPHERE, [.1] * 3, 0.05, 0.0, 1.2), jnp.array([1.0, 0.0, 0.0]),
                            jnp.float32(0.0), CFG)  # 0.275 m from the +x wall, object off the path
+    small = one_object(sc.SPHERE, [.1] * 3, 0.05, 0.0, 0.7)
+    small = sc.Scene(**{**{f: getattr(small, f) for f in ("kind", "size", "xy", "yaw", "valid", "wall_height")},
+                        "room_size": jnp.float32(2.0)})
+    wall_small = ph.make_episode(small, jnp.array([0.5, 0.0, 0.0]), jnp.float32(0.0), CFG)  # 2 m room: wall 0.275 m ahead
     # an object left overlapping the robot: the contact starts 0.1 m deep and must be flagged
     overlap = ph.make_episode(one_object(sc.BOX, [.3, .3, .3], -0.35), POSE, jnp.float32(0.0), CFG)
-    batch = jax.tree.map(lambda *a: jnp.stack(a), *eps, wall, overlap)
+    batch = jax.tree.map(lambda *a: jnp.stack(a), *eps, wall, overlap, wall_small)
     out = jax.tree.map(np.asarray, simulate(batch))
     return batch, out
 
@@ -69,16 +73,17 @@ def test_canonical_affordances(mjx_outcomes):
         assert not out.flagged[i], name
         assert bool(out.traversable[i]) == want, (name, out.displacement[i])
     pushed = [i for i, c in enumerate(CASES) if c[3] and "free" not in c[0]]
-    assert np.all(out.contact[pushed]) and np.all(out.object_travel[pushed, 0] > 0.1)  # pushed away, not missed
+    assert np.all(out.contact[pushed]) and np.all(out.object_travel[pushed].max(-1) > 0.1)  # pushed away, not missed
     held = [i for i, c in enumerate(CASES) if c[0].startswith(("box", "upright"))]
-    assert np.all(out.object_travel[held, 0] < 0.05)  # what blocks stays put (a 30 deg cylinder may slide off)
+    assert np.all(out.object_travel[held].max(-1) < 0.05)  # what blocks stays put (a 30 deg cylinder may slide off)
 
 
 def test_wall_blocks_and_overlap_is_flagged(mjx_outcomes):
     _, out = mjx_outcomes
-    wall, overlap = len(CASES), len(CASES) + 1
-    assert not out.flagged[wall] and not out.traversable[wall]
-    assert 0.2 < out.displacement[wall] < 0.3  # it stops at the wall, 0.275 m ahead
+    wall, overlap, wall_small = len(CASES), len(CASES) + 1, len(CASES) + 2
+    for w in (wall, wall_small):  # the walls follow the room's size
+        assert not out.flagged[w] and not out.traversable[w]
+        assert 0.2 < out.displacement[w] < 0.3  # it stops at the wall, 0.275 m ahead
     assert out.flagged[overlap] and not out.traversable[overlap]
     kept, dropped = ph.drop_flagged(out)
     assert dropped == int(out.flagged.sum()) >= 1 and len(kept.traversable) == len(out.flagged) - dropped
@@ -87,7 +92,7 @@ def test_wall_blocks_and_overlap_is_flagged(mjx_outcomes):
 def test_mjx_matches_c_mj_step(mjx_outcomes):
     """The episode compiled from its own XML (scaled mesh) and stepped by C gives MJX's label."""
     batch, out = mjx_outcomes
-    for i in range(len(CASES) + 2):
+    for i in range(len(CASES) + 3):
         ref = ph.reference_outcome(jax.tree.map(lambda a: a[i], batch), CFG)
         name = CASES[i][0] if i < len(CASES) else "wall/overlap"
         assert bool(ref.traversable) == bool(out.traversable[i]), name
@@ -97,7 +102,7 @@ def test_mjx_matches_c_mj_step(mjx_outcomes):
 
 
 def test_k_nearest_objects_give_the_labels_of_all_objects():
-    """C mj_step with the K = 8 default against all objects of the room, random 100-object rooms (12
+    """C mj_step with the default slots against all objects of the room, random 100-object rooms (12
     episodes here; 48 of 48 agreed in a longer run, see PhysicsConfig.k_objects)."""
     cfg = ph.PhysicsConfig()
     keys = jax.random.split(jax.random.PRNGKey(3), 3)
@@ -109,8 +114,8 @@ def test_k_nearest_objects_give_the_labels_of_all_objects():
         for angle in (0.0, 20.0, -40.0, 60.0):
             a = jnp.float32(math.radians(angle))
             near = ph.reference_outcome(ph.make_episode(scene, pose, a, cfg), cfg)
-            n = int(scene.valid.sum())
-            all_cfg = ph.PhysicsConfig(k_objects=n)
+            group = np.asarray(ph.kind_group(scene.kind))[np.asarray(scene.valid)]
+            all_cfg = ph.PhysicsConfig(slots=tuple(int((group == g).sum()) for g in range(3)))
             full = ph.reference_outcome(ph.make_episode(scene, pose, a, all_cfg), all_cfg)
             agree += bool(near.traversable) == bool(full.traversable)
             total += 1
@@ -118,8 +123,8 @@ def test_k_nearest_objects_give_the_labels_of_all_objects():
 
 
 def test_config_errors():
-    with pytest.raises(sc.ConfigError, match="k_objects"):
-        ph.PhysicsConfig(k_objects=0)
+    with pytest.raises(sc.ConfigError, match="slots"):
+        ph.PhysicsConfig(slots=(0, 0, 0))
     with pytest.raises(sc.ConfigError, match="success_fraction"):
         ph.PhysicsConfig(success_fraction=1.5)
 
