@@ -26,6 +26,11 @@ def _bench(args: argparse.Namespace) -> int:
     return module.main(args)
 
 
+def _wander(args: argparse.Namespace) -> int:
+    from curiojax import control
+    return control.wander_command(args)
+
+
 def _default_out(cfg) -> str:
     return f"results/{cfg.name}"
 
@@ -116,6 +121,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="results folder (default: results/<config stem>)")
     p.add_argument("--cache", default="results/cache", help="dataset cache folder (without --dataset)")
     p.set_defaults(func=_sweep)
+
+    p = sub.add_parser("wander", help="the learned affordances drive the robot through a random cluttered room")
+    p.add_argument("--steps", type=int, default=100, help="actions per run (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="rooms, poses, training order, scan noise, tie-breaks")
+    p.add_argument("--classifiers", help="folder holding classifiers.npz (as written under OUT/classifiers/curious); "
+                   "default: train them on --dataset or on a small built dataset")
+    p.add_argument("--dataset", help="dataset npz to train on (a `curiojax data` file, or X_train/y_train/...)")
+    p.add_argument("--train-poses", type=int, default=120, help="without --dataset: training poses of the small "
+                   "dataset built and cached under --cache (default 120)")
+    p.add_argument("--cache", default="results/cache", help="dataset cache folder")
+    p.add_argument("--objects", type=int, default=100, help="object slots of each random room")
+    p.add_argument("--room-size", type=float, default=3.0, help="side of each random room (m)")
+    p.add_argument("--compare", action="store_true", help="curious, no-curiosity-400, always-forward and oracle "
+                   "controllers over --rooms rooms: compare.md, compare.json, compare.png")
+    p.add_argument("--rooms", type=int, default=4, help="with --compare: random rooms (default 4)")
+    p.add_argument("--chunk", type=int, default=None, help="with --compare: rooms run at once (default all)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=_wander)
 
     p = sub.add_parser("report", help="figures and report.md of a results folder")
     p.add_argument("dir", help="results folder written by `curiojax sweep` or `curiojax run`")

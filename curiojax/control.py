@@ -1,0 +1,756 @@
+"""Using the affordances: a priority controller that wanders a cluttered room (the paper's Fig. 7).
+
+The loop, one step (`make_wander`; a pure, jitted function of (classifiers, scene, pose, key) that
+`jax.vmap` maps over rooms, `jax.lax.scan` over steps):
+
+1. **Priority order.** Forward first, then the turns by increasing |angle| (`PhysicsConfig.angles_deg`:
+   0, +-20, +-40, +-60 deg). The two turns of equal |angle| are ordered at random, afresh at every step
+   (`priority_order`), so the robot has no side bias.
+2. **Afforded actions**, by the policy (a static choice; everything else is one code path):
+   * "classifier": the robot scans (`scanner.scan`, noisy) and computes its 35,100 features
+     (`featurize.features`) at its pose in the room as it is now; each action's `Classifiers` decision
+     f(x) = w . (x[index] - mean) / std + b on its selected features affords the action when f(x) > 0
+     (the learner's convention: traversable = 1 = positive side).
+   * "forward": only forward is afforded (an always-forward robot).
+   * "oracle": every action is simulated from the current state and the true labels
+     (`Outcome.traversable`) afford.
+3. **Execution.** The first afforded action in priority order is simulated in MJX (`physics.make_episode`
+   and `physics.make_simulator`: turn in place, then drive), and the room is updated with its outcome:
+   the robot's pose from `Outcome.robot_pose`, and every simulated object (the episode's active slots,
+   `Episode.index`) gets its final centre (x, y) and its yaw from `Outcome.object_quat`, so pushed spheres
+   and rolled lying cylinders stay where physics left them for every later scan and episode.
+4. **Nothing afforded** (`turn_in_place`): the robot turns in place by the largest |angle| of the action
+   set (60 deg) to a random side, without driving, and scans again at the next step. A physics episode
+   always drives after its turn, so this turn is kinematic: it is taken only if the robot's footprint
+   stays inside the walls and off every object (1 cm of contact tolerated, `WanderConfig.turn_tolerance`)
+   at a third, two thirds and all of the turn; else the other side is tried; if both are blocked the robot
+   stays where it is (`stuck`). Counted as `no_affordance` and `stuck` steps.
+5. **Flagged simulations** (`Outcome.flagged`: an implausible state) change nothing: robot and room stay
+   as they were, and the step is counted as `flagged` (not as a stall).
+
+A **stall** is an executed, unflagged action whose displacement along its heading is below
+`success_fraction` x the free-drive distance (`PhysicsConfig`): the robot was stopped by a contact.
+It is a stall *against an object* when the robot touched an object in that episode (the object was not
+moved out of the way: `first_kind` tells which kind it first touched), else against a wall.
+An object is *pushed* in a step when it moved more than `WanderConfig.push_threshold` (5 cm) on the floor.
+
+Per-step records are a `Trajectory`; `metrics` reduces one (or a batch, vmapped) to the numbers of
+metrics.json and the comparison (`compare`).
+
+`Classifiers` are trained by `train_classifiers` as in the paper and `grid.py` (a random ordering of the
+training pool; ReliefF on its first n_bootstrap samples picks the top-m features per action; standardised
+with the bootstrap set's mean and std, a std below 1e-6 counts as 1; the online SVM with the curiosity band
+over the rest of the ordering, `learner.fit_online`; weights `learner.primal`), and saved as a pickle-free
+npz (`save_classifiers` / `load_classifiers`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from curiojax import learner, relief
+from curiojax import physics as ph
+from curiojax import scene as sc
+from curiojax.featurize import features, n_features
+from curiojax.io import savez_atomic
+from curiojax.perception import PerceptionConfig
+from curiojax.scanner import scan
+from curiojax.scene import ConfigError, RobotConfig, Scene, _check
+
+POLICIES = ("classifier", "forward", "oracle")
+CLASSIFIERS_FILE = "classifiers.npz"
+CLASSIFIERS_FORMAT = "curiojax-classifiers/1"
+TURN_IN_PLACE = -1  # Trajectory.action of a nothing-afforded step
+
+
+# ----------------------------------------------------------------------------------------------
+# Classifiers
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Classifiers:
+    """One linear classifier per action, on its own selected features (A actions, m features each).
+
+    index: (A, m) int32 feature indices into the (F,) feature vector. mean, std: (A, m) float32 the
+    standardisation of those features (std >= 1e-6 or 1). w: (A, m) float32, b: (A,) float32: the primal
+    SVM. An action is afforded when `decision(x) > 0`.
+    """
+
+    index: jax.Array
+    mean: jax.Array
+    std: jax.Array
+    w: jax.Array
+    b: jax.Array
+
+    def decision(self, x: jax.Array) -> jax.Array:
+        """(A,) decision values f(x) of a feature vector x (F,) (margin units)."""
+        z = (x[self.index] - self.mean) / self.std
+        return jnp.sum(z * self.w, axis=-1) + self.b
+
+    @property
+    def n_actions(self) -> int:
+        return self.index.shape[0]
+
+
+def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float = 0.5, rule: str = "curious",
+                      budget: int | None = None, n_select: int = 2500, relief_k: int = 10,
+                      svm: learner.SVMConfig = learner.SVMConfig()) -> tuple[Classifiers, dict]:
+    """Trains one classifier per action on a dataset's training pool, as in the paper.
+
+    dataset: anything with X_train (n, F) and y_train (A, n) in {0, 1} (`dataset.Dataset`, `grid.LearnData`).
+    key: the pool's ordering (shared by the actions, as in `grid`) and the learner's draws.
+    n_bootstrap: labelled before the stream; ReliefF runs on them. tau: curiosity threshold (margin units;
+    inf: interact with every candidate). rule: `learner.RULES`. budget: stop after this many interactions
+    (bootstrap included; None: the whole pool). The paper's controller: tau = 0.5, n_bootstrap = 50; the
+    no-curiosity baseline: tau = inf, budget = 400. n_select: m, clipped to F.
+
+    Returns the Classifiers and a JSON-ready dict of how they were trained (interactions per action,
+    whether the budget was reached).
+    """
+    X = np.asarray(dataset.X_train, np.float32)
+    y = np.atleast_2d(np.asarray(dataset.y_train)).astype(np.int32)
+    n, d = X.shape
+    _check(y.shape[1:] == (n,), "y_train", f"of shape (A, {n})", y.shape)
+    _check(isinstance(n_bootstrap, int) and 2 <= n_bootstrap < n, "n_bootstrap",
+           f"an integer in 2..{n - 1} (the pool has {n} candidates)", n_bootstrap)
+    _check(float(tau) >= 0, "tau", "in [0, inf]", tau)
+    _check(rule in learner.RULES, "rule", f"one of {sorted(learner.RULES)}", rule)
+    _check(budget is None or (isinstance(budget, int) and budget >= 1), "budget", "None or an integer >= 1", budget)
+    m = min(int(n_select), d)
+    k_perm, k_learn = jax.random.split(key)
+    perm = np.asarray(jax.random.permutation(k_perm, n))
+    Xp, yp = X[perm], y[:, perm]
+    out = {f: [] for f in ("index", "mean", "std", "w", "b")}
+    info = {"n_bootstrap": n_bootstrap, "tau": "inf" if math.isinf(tau) else float(tau), "rule": rule,
+            "budget": budget, "n_select": m, "relief_k": relief_k, "C": svm.C, "pool": n, "interactions": [],
+            "budget_reached": []}
+    for a in range(y.shape[0]):
+        top = np.asarray(_relief_top(jnp.asarray(Xp[:n_bootstrap]), jnp.asarray(yp[a, :n_bootstrap]), relief_k, m))
+        Z = Xp[:, top]
+        mu = Z[:n_bootstrap].mean(0)
+        sd = Z[:n_bootstrap].std(0)
+        sd = np.where(sd > 1e-6, sd, 1.0).astype(np.float32)  # as grid.py: a constant feature is centred only
+        Zs = (Z - mu) / sd
+        ckpt = None if budget is None else (budget,)
+        w, b, res = learner.fit_online(Zs, yp[a], n_bootstrap, tau, rule, jax.random.fold_in(k_learn, a), ckpt, svm)
+        if budget is not None:  # the model when the budget-th interaction was learnt (or the final one)
+            w, b = learner.primal(res.snapshots[0], yp[a], jnp.asarray(Zs))
+            info["budget_reached"].append(bool(res.reached[0]))
+            info["interactions"].append(int(min(budget, int(res.interactions))))
+        else:
+            info["interactions"].append(int(res.interactions))
+        for f, v in (("index", top), ("mean", mu), ("std", sd), ("w", w), ("b", b)):
+            out[f].append(np.asarray(v))
+    c = Classifiers(index=jnp.asarray(np.stack(out["index"]), jnp.int32),
+                    mean=jnp.asarray(np.stack(out["mean"]), jnp.float32),
+                    std=jnp.asarray(np.stack(out["std"]), jnp.float32),
+                    w=jnp.asarray(np.stack(out["w"]), jnp.float32), b=jnp.asarray(np.stack(out["b"]), jnp.float32))
+    return c, info
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _relief_top(X, y, k, m):
+    return relief.top_features(relief.relieff_weights(X, y, None, k), m)
+
+
+def save_classifiers(classifiers: Classifiers, directory: str | Path, info: dict | None = None,
+                     n_feature: int | None = None) -> Path:
+    """Writes `directory/classifiers.npz` (no pickles): index, mean, std, w, b, format, info_json."""
+    c = jax.tree.map(np.asarray, classifiers)
+    return savez_atomic(Path(directory) / CLASSIFIERS_FILE, format=np.array(CLASSIFIERS_FORMAT),
+                        index=c.index.astype(np.int32), mean=c.mean.astype(np.float32),
+                        std=c.std.astype(np.float32), w=c.w.astype(np.float32), b=c.b.astype(np.float32),
+                        n_features=np.int64(-1 if n_feature is None else n_feature),
+                        info_json=np.array(json.dumps(info or {}, sort_keys=True)))
+
+
+def load_classifiers(directory: str | Path) -> tuple[Classifiers, dict]:
+    """Reads `directory/classifiers.npz` of `save_classifiers`; ConfigError (one line) if it is missing,
+    unreadable or malformed."""
+    path = Path(directory) / CLASSIFIERS_FILE
+    try:
+        f = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"--classifiers: {path} could not be read as npz ({e.__class__.__name__}); "
+                          f"write one with `curiojax wander --out DIR` (DIR/classifiers)") from None
+    with f:
+        missing = [k for k in ("format", "index", "mean", "std", "w", "b") if k not in f.files]
+        _check(not missing, f"--classifiers {path}", "a file of save_classifiers", f"missing {missing}")
+        _check(str(f["format"]) == CLASSIFIERS_FORMAT, f"--classifiers {path} format", repr(CLASSIFIERS_FORMAT),
+               str(f["format"]))
+        a, m = f["index"].shape
+        for k in ("mean", "std", "w"):
+            _check(f[k].shape == (a, m), f"--classifiers {path}: {k}", f"of shape ({a}, {m})", f[k].shape)
+        _check(f["b"].shape == (a,), f"--classifiers {path}: b", f"of shape ({a},)", f["b"].shape)
+        c = Classifiers(index=jnp.asarray(f["index"], jnp.int32), mean=jnp.asarray(f["mean"]),
+                        std=jnp.asarray(f["std"]), w=jnp.asarray(f["w"]), b=jnp.asarray(f["b"]))
+        info = json.loads(str(f["info_json"])) if "info_json" in f.files else {}
+        info["n_features"] = int(f["n_features"]) if "n_features" in f.files else -1
+    return c, info
+
+
+# ----------------------------------------------------------------------------------------------
+# The controller's pieces (pure)
+
+@dataclasses.dataclass(frozen=True)
+class WanderConfig:
+    """steps: actions per run. physics: the actions and their simulation. perception: the robot's scanner
+    and features (its `scene` is unused: the room is an argument). push_threshold: an object moved more
+    than this (m) in a step was pushed. turn_tolerance: overlap (m) a nothing-afforded kinematic turn
+    in place may have with an object or wall (the robot is often in contact after a stall)."""
+
+    steps: int = 100
+    physics: ph.PhysicsConfig = ph.PhysicsConfig()
+    perception: PerceptionConfig = PerceptionConfig()
+    push_threshold: float = 0.05
+    turn_tolerance: float = 0.01
+
+    def __post_init__(self):
+        _check(isinstance(self.steps, int) and 1 <= self.steps <= 100_000, "steps", "an integer in [1, 100000]",
+               self.steps)
+        _check(isinstance(self.physics, ph.PhysicsConfig), "physics", "a PhysicsConfig", self.physics)
+        _check(isinstance(self.perception, PerceptionConfig), "perception", "a PerceptionConfig", self.perception)
+        _check(0.0 < self.push_threshold <= 1.0, "push_threshold", "in (0, 1] m", self.push_threshold)
+        _check(0.0 <= self.turn_tolerance <= 0.1, "turn_tolerance", "in [0, 0.1] m", self.turn_tolerance)
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.physics.angles_deg)
+
+    @property
+    def n_features(self) -> int:
+        return n_features(self.perception.scanner, self.perception.features)
+
+
+def priority_groups(angles_deg) -> np.ndarray:
+    """(A,) int rank of each action's |angle| among the distinct |angles| (0: the smallest, forward)."""
+    mags = np.round(np.abs(np.asarray(angles_deg, np.float64)), 6)
+    return np.searchsorted(np.unique(mags), mags)
+
+
+def priority_order(key: jax.Array, angles_deg) -> jax.Array:
+    """(A,) action indices in priority order: by increasing |angle| (forward first), actions of equal
+    |angle| (a +-turn pair) in a random order drawn from `key`."""
+    groups = jnp.asarray(priority_groups(angles_deg), jnp.float32)
+    # a uniform jitter in [0, 0.5) only reorders within a group: groups are >= 1 apart
+    return jnp.argsort(groups + 0.5 * jax.random.uniform(key, groups.shape)).astype(jnp.int32)
+
+
+def choose(afforded: jax.Array, order: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The first afforded action in `order`: (any afforded () bool, action index () int32; order[0] when
+    none is afforded). afforded: (A,) bool; order: (A,) int32."""
+    ok = afforded[order]
+    return jnp.any(ok), order[jnp.argmax(ok)]
+
+
+def _footprint_free(scene: Scene, pose: jax.Array, tolerance: float) -> jax.Array:
+    """() bool: the robot's rectangle at pose is inside the walls and overlaps no valid object by more
+    than `tolerance` m."""
+    robot = RobotConfig()
+    hx, hy = 0.5 * robot.length, 0.5 * robot.width
+    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+    corners = jnp.array([[hx, hy], [hx, -hy], [-hx, hy], [-hx, -hy]])
+    world = pose[:2] + corners @ jnp.array([[c, s], [-s, c]])
+    inside = jnp.all(jnp.abs(world) <= 0.5 * scene.room_size + tolerance)
+    fyaw, fhx, fhy, frho = sc.footprint(scene)
+    gap = sc.footprints_gap(pose[:2], pose[2], hx, hy, 0.0, scene.xy, fyaw, fhx, fhy, frho)
+    return inside & jnp.all((gap >= -tolerance) | ~scene.valid)
+
+
+def turn_in_place(scene: Scene, pose: jax.Array, key: jax.Array, angle: float,
+                  tolerance: float = 0.01) -> tuple[jax.Array, jax.Array]:
+    """The nothing-afforded move: pose (3,) after turning in place by `angle` rad to a random side, or to
+    the other side if the first is blocked, or the same pose if both are (returns (pose, turned () bool)).
+    A side is free when the footprint is free (`tolerance` m of overlap allowed) at 1/3, 2/3 and all of
+    the turn."""
+    first = jnp.where(jax.random.bernoulli(key), 1.0, -1.0)
+    sides = jnp.stack([first, -first])
+    frac = jnp.array([1 / 3, 2 / 3, 1.0])
+    yaws = pose[2] + sides[:, None] * angle * frac[None]                                  # (2, 3)
+    poses = jnp.concatenate([jnp.broadcast_to(pose[:2], (2, 3, 2)), yaws[..., None]], -1)
+    free = jax.vmap(jax.vmap(lambda p: _footprint_free(scene, p, tolerance)))(poses).all(-1)   # (2,)
+    yaw = jnp.where(free[0], yaws[0, -1], jnp.where(free[1], yaws[1, -1], pose[2]))
+    return jnp.stack([pose[0], pose[1], _wrap(yaw)]), jnp.any(free)
+
+
+def _wrap(a):
+    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
+
+
+def yaw_of(kind: jax.Array, quat: jax.Array) -> jax.Array:
+    """(K,) scene yaw of objects of `kind` (K,) at orientation quat (K, 4) (w, x, y, z): the heading of
+    the local x axis, or of the axis (local z) of a lying cylinder; 0 for spheres (as `random_scene`)."""
+    w, x, y, z = (quat[..., i] for i in range(4))
+    yaw_x = jnp.arctan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
+    yaw_z = jnp.arctan2(2 * (y * z - w * x), 2 * (x * z + w * y))
+    return jnp.where(kind == sc.SPHERE, 0.0, jnp.where(kind == sc.LYING_CYLINDER, yaw_z, yaw_x))
+
+
+def apply_outcome(scene: Scene, ep: ph.Episode, out: ph.Outcome) -> Scene:
+    """The scene after an episode: each active slot's object (at scene slot ep.index) gets its final
+    centre (x, y) and yaw. Inactive slots change nothing."""
+    idx = jnp.where(ep.active, ep.index, scene.n_slots)   # out of range: dropped by the scatter
+    xy = scene.xy.at[idx].set(out.object_pos[:, :2].astype(scene.xy.dtype), mode="drop")
+    yaw = scene.yaw.at[idx].set(yaw_of(ep.kind, out.object_quat).astype(scene.yaw.dtype), mode="drop")
+    return dataclasses.replace(scene, xy=xy, yaw=yaw)
+
+
+# ----------------------------------------------------------------------------------------------
+# The loop
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """One run of T steps in a room of N object slots (A actions, K simulated slots); leading axes added
+    by vmap. Units m, rad.
+
+    poses: (T + 1, 3) robot (x, y, yaw) before each step and at the end. object_xy: (T + 1, N, 2) and
+    object_yaw: (T + 1, N): the room before each step and at the end. afforded: (T, A) bool the policy's
+    answer per action. action: (T,) int32 executed action, TURN_IN_PLACE (-1) when nothing was afforded.
+    no_affordance, stuck (nothing afforded and no free side to turn to), flagged, stalled, contact: (T,)
+    bool. first_kind: (T,) int32 kind of the first object touched (-1 none). displacement: (T,) robot
+    travel along the action's heading (0 unless an action was executed). distance: (T,) robot (x, y)
+    travel. pushed: (T, N) bool objects moved more than push_threshold in the step. valid: (N,) bool;
+    kind: (N,) int32 the room's objects.
+    """
+
+    poses: jax.Array
+    object_xy: jax.Array
+    object_yaw: jax.Array
+    afforded: jax.Array
+    action: jax.Array
+    no_affordance: jax.Array
+    stuck: jax.Array
+    flagged: jax.Array
+    stalled: jax.Array
+    contact: jax.Array
+    first_kind: jax.Array
+    displacement: jax.Array
+    distance: jax.Array
+    pushed: jax.Array
+    valid: jax.Array
+    kind: jax.Array
+
+
+def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier"):
+    """Returns `wander(classifiers, scene, pose, key) -> Trajectory`, pure and jitted; `jax.vmap` over
+    (scene, pose, key) runs many rooms at once (classifiers: None for the "forward" and "oracle"
+    policies, or shared with in_axes None). policy: "classifier", "forward" or "oracle" (static).
+    Randomness per step t: fold_in(key, t) split into the scan noise, the tie-break of the priority
+    order and the side of a nothing-afforded turn, so runs of different policies with one key share them.
+    """
+    _check(policy in POLICIES, "policy", f"one of {', '.join(POLICIES)}", policy)
+    pc = config.physics
+    angles_deg = pc.angles_deg
+    angles = jnp.deg2rad(jnp.asarray(angles_deg, jnp.float32))
+    forward = int(np.argmin(np.abs(angles_deg)))
+    largest = math.radians(max(abs(a) for a in angles_deg))
+    simulate = ph.make_simulator(pc)
+    threshold = pc.success_fraction * pc.expected
+    scanner, feat_cfg = config.perception.scanner, config.perception.features
+
+    def step(classifiers, carry, t, key):
+        scene, pose = carry
+        k_scan, k_tie, k_turn = jax.random.split(jax.random.fold_in(key, t), 3)
+        order = priority_order(k_tie, angles_deg)
+        if policy == "classifier":
+            x = features(scan(scene, pose, k_scan, scanner), scanner, feat_cfg)
+            afforded = classifiers.decision(x) > 0
+        elif policy == "forward":
+            afforded = jnp.arange(len(angles_deg)) == forward
+        else:
+            eps = jax.vmap(ph.make_episode, in_axes=(None, None, 0, None))(scene, pose, angles, pc)
+            outs = jax.vmap(simulate)(eps)
+            afforded = outs.traversable
+        go, chosen = choose(afforded, order)
+        if policy == "oracle":  # the chosen action's episode was simulated already
+            ep, out = jax.tree.map(lambda a: a[chosen], (eps, outs))
+        else:
+            ep = ph.make_episode(scene, pose, angles[chosen], pc)
+            out = simulate(ep)
+        turned_pose, turned = turn_in_place(scene, pose, k_turn, largest, config.turn_tolerance)
+        executed = go & ~out.flagged
+        moved = apply_outcome(scene, ep, out)
+        new_scene = jax.tree.map(lambda a, b: jnp.where(executed, a, b), moved, scene)
+        new_pose = jnp.where(executed, out.robot_pose.astype(pose.dtype), jnp.where(go, pose, turned_pose))
+        new_pose = new_pose.at[2].set(_wrap(new_pose[2]))
+        travel = jnp.zeros(scene.n_slots).at[jnp.where(ep.active, ep.index, scene.n_slots)].set(
+            out.object_travel, mode="drop")
+        rec = dict(afforded=afforded, action=jnp.where(go, chosen, TURN_IN_PLACE).astype(jnp.int32),
+                   no_affordance=~go, stuck=~go & ~turned, flagged=go & out.flagged,
+                   stalled=executed & (out.displacement < threshold), contact=executed & out.contact,
+                   first_kind=jnp.where(executed, out.first_kind, -1).astype(jnp.int32),
+                   displacement=jnp.where(executed, out.displacement, 0.0),
+                   distance=jnp.linalg.norm(new_pose[:2] - pose[:2]),
+                   pushed=executed & (travel > config.push_threshold),
+                   pose=pose, xy=scene.xy, yaw=scene.yaw)
+        return (new_scene, new_pose), rec
+
+    @jax.jit
+    def wander(classifiers: Classifiers | None, scene: Scene, pose: jax.Array, key: jax.Array) -> Trajectory:
+        pose = jnp.asarray(pose, jnp.float32)
+        (scene_t, pose_t), rec = jax.lax.scan(lambda c, t: step(classifiers, c, t, key), (scene, pose),
+                                              jnp.arange(config.steps))
+        cat = lambda seq, last: jnp.concatenate([seq, last[None]], 0)
+        return Trajectory(poses=cat(rec["pose"], pose_t), object_xy=cat(rec["xy"], scene_t.xy),
+                          object_yaw=cat(rec["yaw"], scene_t.yaw), afforded=rec["afforded"], action=rec["action"],
+                          no_affordance=rec["no_affordance"], stuck=rec["stuck"], flagged=rec["flagged"],
+                          stalled=rec["stalled"], contact=rec["contact"], first_kind=rec["first_kind"],
+                          displacement=rec["displacement"], distance=rec["distance"], pushed=rec["pushed"],
+                          valid=scene.valid, kind=scene.kind)
+
+    return wander
+
+
+def final_scene(scene: Scene, traj: Trajectory) -> Scene:
+    """The room at the end of a run (one, unbatched)."""
+    return dataclasses.replace(scene, xy=traj.object_xy[-1], yaw=traj.object_yaw[-1])
+
+
+def metrics(traj: Trajectory, n_actions: int) -> dict:
+    """The run's numbers as () or (K,) arrays (jnp; vmap adds a room axis). Counts are over the T steps.
+
+    steps; distance (m, robot x-y travel in all) and distance_per_action; action_counts (A + 1,): per
+    action, then nothing-afforded turns in place; no_affordance, stuck, flagged; stalls and
+    stalls_per_100 (per 100 steps); stalls_against_objects (the robot touched an object it did not move)
+    and its split stalls_by_kind (4,) by the first kind touched, stalls_against_walls; push_events (object
+    pushes, summed over steps), pushed_by_kind (4,) of them by kind, objects_pushed (distinct objects
+    pushed at least once) and objects_pushed_by_kind (4,). Spheres and lying cylinders are where the
+    robot drives through (it cannot drive over anything: 1 cm of ground clearance), so their pushes are
+    the 'driven through' counts.
+    """
+    T = traj.action.shape[-1]
+    kinds = jnp.arange(4)
+    hist = jnp.sum(traj.action[..., None] == jnp.concatenate([jnp.arange(n_actions), jnp.array([TURN_IN_PLACE])]),
+                   axis=-2)
+    stall_obj = traj.stalled & (traj.first_kind >= 0)
+    kind_hit = traj.first_kind[..., None] == kinds                                        # (T, 4)
+    onehot = (traj.kind[..., None] == kinds) & traj.valid[..., None]                      # (N, 4)
+    pushes = traj.pushed.astype(jnp.int32)                                                # (T, N)
+    ever = jnp.any(traj.pushed, axis=-2)                                                  # (N,)
+    stalls = jnp.sum(traj.stalled, -1)
+    dist = jnp.sum(traj.distance, -1)
+    return dict(
+        steps=jnp.full_like(stalls, T), distance=dist, distance_per_action=dist / T, action_counts=hist,
+        no_affordance=jnp.sum(traj.no_affordance, -1), stuck=jnp.sum(traj.stuck, -1),
+        flagged=jnp.sum(traj.flagged, -1), stalls=stalls, stalls_per_100=100.0 * stalls / T,
+        stalls_against_objects=jnp.sum(stall_obj, -1),
+        stalls_by_kind=jnp.sum(stall_obj[..., None] & kind_hit, -2),
+        stalls_against_walls=jnp.sum(traj.stalled & (traj.first_kind < 0), -1),
+        push_events=jnp.sum(pushes, (-2, -1)),
+        pushed_by_kind=jnp.sum(jnp.sum(pushes, -2)[..., None] * onehot, -2),
+        objects_pushed=jnp.sum(ever, -1), objects_pushed_by_kind=jnp.sum(ever[..., None] & onehot, -2))
+
+
+def metrics_json(m: dict, angles_deg) -> dict:
+    """One run's `metrics` (unbatched) as plain JSON: named actions and kinds."""
+    kinds = {name: i for i, name in enumerate(sc.KIND_NAMES)}
+    h = np.asarray(m["action_counts"])
+    out = {k: (float(v) if np.asarray(v).dtype.kind == "f" else int(v)) for k, v in m.items() if np.ndim(v) == 0}
+    out["distance"] = round(out["distance"], 4)
+    out["distance_per_action"] = round(out["distance_per_action"], 4)
+    out["stalls_per_100"] = round(out["stalls_per_100"], 3)
+    out["actions_taken"] = {**{f"{a:+g} deg": int(h[i]) for i, a in enumerate(angles_deg)},
+                            "turn in place (nothing afforded)": int(h[-1])}
+    for key in ("stalls_by_kind", "pushed_by_kind", "objects_pushed_by_kind"):
+        out[key] = {name: int(np.asarray(m[key])[i]) for name, i in kinds.items()}
+    out["spheres_pushed"] = out["objects_pushed_by_kind"]["sphere"]
+    out["lying_cylinders_pushed"] = out["objects_pushed_by_kind"]["lying cylinder"]
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Rooms, the comparison
+
+CONTROLLERS = ("curious", "no curiosity, 400", "always forward", "oracle")
+
+
+def random_rooms(key: jax.Array, rooms: int, scene_config: sc.SceneConfig = sc.SceneConfig()):
+    """R random rooms with the robot placed (`scene.place_robot`) and a run key each: (scenes with a
+    leading (R,) axis, poses (R, 3), keys (R,)). Room r uses fold_in(key, r) only, so room r is the same
+    whatever R."""
+    def one(r):
+        k_room, k_pose, k_run = jax.random.split(jax.random.fold_in(key, r), 3)
+        pose, scene = sc.place_robot(k_pose, sc.random_scene(k_room, scene_config))
+        return scene, pose, k_run
+    return jax.jit(jax.vmap(one))(jnp.arange(rooms))
+
+
+def run_rooms(config: WanderConfig, policy: str, classifiers: Classifiers | None, scenes: Scene, poses, keys,
+              chunk: int | None = None) -> Trajectory:
+    """The wander of `policy` in every room (leading axis R), `chunk` rooms at a time (None: all at once),
+    as numpy Trajectory arrays with a leading (R,) axis."""
+    run = _rooms_runner(config, policy)
+    r = poses.shape[0]
+    chunk = r if chunk is None else max(1, min(chunk, r))
+    parts = []
+    for s in range(0, r, chunk):
+        idx = jnp.arange(s, min(s + chunk, r))
+        if len(idx) < chunk:  # pad the last chunk so that it reuses the compiled batch size
+            idx = jnp.concatenate([idx, jnp.full(chunk - len(idx), idx[-1])])
+        part = run(classifiers, jax.tree.map(lambda a: a[idx], scenes), poses[idx], keys[idx])
+        parts.append(jax.tree.map(lambda a: np.asarray(a)[:min(chunk, r - s)], part))
+    return jax.tree.map(lambda *a: np.concatenate(a), *parts)
+
+
+@functools.lru_cache(maxsize=8)
+def _rooms_runner(config: WanderConfig, policy: str):
+    """One compiled, room-vmapped wander per (config, policy): both learned controllers share one."""
+    return jax.jit(jax.vmap(make_wander(config, policy), in_axes=(None, 0, 0, 0)))
+
+
+def _stats(v) -> dict:
+    v = np.asarray(v, np.float64)
+    return {"mean": round(float(v.mean()), 4), "sd": round(float(v.std(ddof=1)) if v.size > 1 else 0.0, 4),
+            "median": round(float(np.median(v)), 4), "per_room": [round(float(x), 4) for x in v]}
+
+
+def compare(config: WanderConfig, controllers: dict, scenes: Scene, poses, keys, chunk: int | None = None) -> dict:
+    """Runs each controller in the same rooms with the same keys; JSON-ready summary.
+
+    controllers: name -> (policy, Classifiers or None). Returns {name: {stalls_per_100, distance_per_action,
+    stalls_against_objects_per_100, no_affordance_per_100, objects_pushed, ... : mean/sd/median over rooms and
+    per room; pooled totals}}.
+    """
+    out = {}
+    for name, (policy, clf) in controllers.items():
+        traj = run_rooms(config, policy, clf, scenes, poses, keys, chunk)
+        m = jax.tree.map(np.asarray, jax.vmap(lambda t: metrics(t, config.n_actions))(
+            jax.tree.map(jnp.asarray, traj)))
+        steps = m["steps"].astype(np.float64)
+        per100 = lambda k: 100.0 * m[k] / steps
+        out[name] = {
+            "policy": policy,
+            "stalls_per_100": _stats(m["stalls_per_100"]),
+            "distance_per_action": _stats(m["distance_per_action"]),
+            "stalls_against_objects_per_100": _stats(per100("stalls_against_objects")),
+            "stalls_against_walls_per_100": _stats(per100("stalls_against_walls")),
+            "no_affordance_per_100": _stats(per100("no_affordance")),
+            "objects_pushed": _stats(m["objects_pushed"]),
+            "pooled": {"steps": int(steps.sum()), "stalls": int(m["stalls"].sum()),
+                       "stalls_per_100": round(float(100 * m["stalls"].sum() / steps.sum()), 3),
+                       "distance_m": round(float(m["distance"].sum()), 3),
+                       "distance_per_action": round(float(m["distance"].sum() / steps.sum()), 4),
+                       "stalls_by_kind": dict(zip(sc.KIND_NAMES, m["stalls_by_kind"].sum(0).tolist())),
+                       "objects_pushed_by_kind": dict(zip(sc.KIND_NAMES, m["objects_pushed_by_kind"].sum(0).tolist())),
+                       "no_affordance": int(m["no_affordance"].sum()), "stuck": int(m["stuck"].sum()),
+                       "flagged": int(m["flagged"].sum()),
+                       "action_counts": dict(zip([f"{a:+g} deg" for a in config.physics.angles_deg]
+                                                 + ["turn in place"], m["action_counts"].sum(0).tolist()))}}
+    return out
+
+
+def compare_table(result: dict) -> str:
+    """Markdown table of `compare`'s result: mean +- sd over rooms, then pooled."""
+    rows = ["| controller | stalls / 100 actions | distance / action (m) | stalls on objects / 100 | "
+            "nothing afforded / 100 | objects pushed | pooled stalls / 100 | pooled m / action | flagged |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    pm = lambda s: f"{s['mean']:.2f} ± {s['sd']:.2f}"
+    for name, r in result.items():
+        p = r["pooled"]
+        rows.append(f"| {name} | {pm(r['stalls_per_100'])} | {r['distance_per_action']['mean']:.3f} ± "
+                    f"{r['distance_per_action']['sd']:.3f} | {pm(r['stalls_against_objects_per_100'])} | "
+                    f"{pm(r['no_affordance_per_100'])} | {pm(r['objects_pushed'])} | {p['stalls_per_100']:.2f} | "
+                    f"{p['distance_per_action']:.3f} | {p['flagged']} |")
+    return "\n".join(rows) + "\n"
+
+
+def compare_figure(result: dict):
+    """Two panels: stalls per 100 actions and distance per action, one box (over rooms) per controller."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    names = list(result)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, key, label in ((axes[0], "stalls_per_100", "stalls per 100 actions"),
+                           (axes[1], "distance_per_action", "distance per action (m)")):
+        data = [result[n][key]["per_room"] for n in names]
+        ax.boxplot(data, showmeans=True)
+        for i, d in enumerate(data):
+            ax.scatter(np.full(len(d), i + 1) + np.linspace(-0.12, 0.12, len(d)), d, s=8, color="k", alpha=0.5)
+        ax.set_xticks(range(1, len(names) + 1), names, fontsize=8)
+        ax.set_ylabel(label)
+        ax.grid(axis="y", alpha=0.3)
+    n_rooms = len(result[names[0]]["stalls_per_100"]["per_room"])
+    fig.suptitle(f"wandering a cluttered room: {n_rooms} rooms, the same rooms and seeds for every controller",
+                 fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------
+# Drawing one run
+
+def _draw_state(ax, scene: Scene, traj, t: int, title: str) -> None:
+    from curiojax.render import draw_room
+    s = dataclasses.replace(scene, xy=jnp.asarray(traj.object_xy[t]), yaw=jnp.asarray(traj.object_yaw[t]))
+    draw_room(ax, s, np.asarray(traj.poses[t]), fov_radius=0.6)
+    path = np.asarray(traj.poses[:t + 1, :2])
+    ax.plot(path[:, 0], path[:, 1], color="k", lw=1.2)
+    moved = np.linalg.norm(traj.object_xy[t] - traj.object_xy[0], axis=-1) > 0.05
+    for i in np.flatnonzero(moved & np.asarray(traj.valid)):
+        a, b = traj.object_xy[0, i], traj.object_xy[t, i]
+        ax.annotate("", b, a, arrowprops=dict(arrowstyle="->", color="purple", lw=1.2))
+        ax.plot(*a, marker="o", mfc="none", mec="purple", ms=5)
+    steps = np.arange(t)
+    stall = steps[np.asarray(traj.stalled[:t])]
+    if stall.size:
+        ax.plot(traj.poses[stall + 1, 0], traj.poses[stall + 1, 1], "x", color="red", ms=7, mew=2, label="stall")
+    none = steps[np.asarray(traj.no_affordance[:t])]
+    if none.size:
+        ax.plot(traj.poses[none, 0], traj.poses[none, 1], "s", mfc="none", mec="blue", ms=6)
+    ax.set_title(title, fontsize=8)
+
+
+def trajectory_figure(scene: Scene, traj):
+    """Top view of the room at the end of one run: objects coloured by kind, the robot's path (black),
+    stalls (red x), nothing-afforded turns (blue squares), objects' moves from their start (purple arrows)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.5, 6.5))
+    t = len(traj.action)
+    _draw_state(ax, scene, traj, t, f"{t} steps: path (black), stalls (red x), nothing afforded (blue square), "
+                                    "pushed objects (purple: start -> end)")
+    return fig
+
+
+def write_gif(path: Path, scene: Scene, traj, angles_deg, fps: int = 4) -> None:
+    """Animated GIF of the run, one frame per step (matplotlib's PillowWriter), written atomically."""
+    import tempfile
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    from curiojax.io import write_bytes_atomic
+    fig, ax = plt.subplots(figsize=(5, 5))
+    names = [f"{a:+g} deg" for a in angles_deg]
+
+    def frame(t):
+        ax.clear()
+        last = "" if t == 0 else (" action " + ("turn in place" if traj.action[t - 1] < 0 else names[traj.action[t - 1]])
+                                  + (" STALL" if traj.stalled[t - 1] else ""))
+        _draw_state(ax, scene, traj, t, f"step {t}{last}")
+
+    anim = FuncAnimation(fig, frame, frames=len(traj.action) + 1)
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d) / "run.gif"
+        anim.save(tmp, writer=PillowWriter(fps=fps), dpi=70)
+        write_bytes_atomic(path, tmp.read_bytes())
+    plt.close(fig)
+
+
+# ----------------------------------------------------------------------------------------------
+# `curiojax wander`
+
+SMALL_DATA_POSES = 120  # training poses of the dataset built when neither --classifiers nor --dataset is given
+
+
+def _dataset_for(args, progress=True):
+    """The training data: --dataset FILE, or a small dataset built with curiojax.dataset (cached)."""
+    from curiojax import dataset as D
+    if args.dataset:
+        return D.load_dataset(args.dataset)
+    cfg = D.DataConfig(train_poses=args.train_poses, test_poses=1, seed=args.seed, batch=min(64, args.train_poses))
+    return D.load_dataset(D.build_dataset(cfg, args.cache, progress=progress))
+
+
+def _check_classifiers(clf: Classifiers, info: dict, config: WanderConfig, where: str) -> None:
+    _check(clf.n_actions == config.n_actions, where, f"{config.n_actions} classifiers (one per action)", clf.n_actions)
+    f = config.n_features
+    _check(info.get("n_features", -1) in (-1, f) and int(np.max(np.asarray(clf.index))) < f, where,
+           f"classifiers on the {f} features of this scanner", info.get("n_features"))
+
+
+def wander_command(args) -> int:
+    """`curiojax wander`: one run of the curious controller in a random room (trajectory.png, wander.gif,
+    metrics.json, trajectory.npz), or with --compare the four controllers over --rooms rooms
+    (compare.md, compare.json, compare.png)."""
+    import io
+    import sys
+    import time
+
+    from curiojax.io import write_bytes_atomic, write_text_atomic
+    out = Path(args.out)
+    _check(args.steps >= 1, "--steps", "an integer >= 1", args.steps)
+    _check(args.rooms >= 1, "--rooms", "an integer >= 1", args.rooms)
+    _check(args.train_poses >= 60, "--train-poses", "an integer >= 60 (n_bootstrap is 50)", args.train_poses)
+    if args.compare and args.classifiers:
+        raise ConfigError("--compare trains both learned controllers from --dataset (or a small built one); "
+                          "leave out --classifiers")
+    config = WanderConfig(steps=args.steps)
+    scene_cfg = sc.SceneConfig(room_size=args.room_size, n_objects=args.objects)
+    log = lambda msg: print(f"wander: {msg}", file=sys.stderr, flush=True)
+    key = jax.random.PRNGKey(args.seed)
+    k_train, k_rooms = jax.random.split(key)
+    t0 = time.perf_counter()
+    if args.classifiers:
+        curious, info = load_classifiers(args.classifiers)
+        _check_classifiers(curious, info, config, f"--classifiers {args.classifiers}")
+        data_note = f"loaded from {args.classifiers}"
+    else:
+        ds = _dataset_for(args)
+        _check(ds.X_train.shape[1] == config.n_features, "dataset features", f"{config.n_features} per pose",
+               ds.X_train.shape[1])
+        data_note = f"trained on {ds.path} ({ds.X_train.shape[0]} training poses)"
+        log(f"training the curious classifiers (tau 0.5, n_bootstrap 50) on {ds.X_train.shape[0]} poses")
+        curious, info = train_classifiers(ds, k_train, 50, 0.5)
+        save_classifiers(curious, out / "classifiers" / "curious", info, config.n_features)
+        if args.compare:
+            log("training the no-curiosity classifiers (tau inf, 400 interactions)")
+            plain, plain_info = train_classifiers(ds, k_train, 50, math.inf, budget=400)
+            save_classifiers(plain, out / "classifiers" / "no_curiosity_400", plain_info, config.n_features)
+    t_train = time.perf_counter() - t0
+    dev = jax.devices()[0]
+    meta = {"steps": args.steps, "seed": args.seed, "objects": args.objects, "room_size": args.room_size,
+            "classifiers": data_note, "training": info, "device": f"{dev.platform}: {dev.device_kind}",
+            "train_s": round(t_train, 1)}
+    if args.compare:
+        meta["baseline_training"] = plain_info
+        scenes, poses, keys = random_rooms(k_rooms, args.rooms, scene_cfg)
+        ctrl = {"curious": ("classifier", curious), "no curiosity, 400": ("classifier", plain),
+                "always forward": ("forward", None), "oracle": ("oracle", None)}
+        t1 = time.perf_counter()
+        result = compare(config, ctrl, scenes, poses, keys, args.chunk)
+        meta["run_s"] = round(time.perf_counter() - t1, 1)
+        note = (f"\n{args.rooms} random rooms ({args.objects} objects, {args.room_size:g} m), {args.steps} actions "
+                f"each, seed {args.seed}; the same rooms, start poses and step keys for every controller. Curious: "
+                f"tau 0.5, n_bootstrap 50, {np.mean(info['interactions']):.0f} interactions on average over the "
+                f"actions; no curiosity: tau inf, 400 interactions (reached for "
+                f"{sum(plain_info['budget_reached'])} of {len(plain_info['budget_reached'])} actions; a pool of "
+                f"{plain_info['pool']} poses). Classifiers {data_note}. Mean ± sd over rooms; pooled: totals over "
+                f"rooms. Stalls: an executed action that moved the robot less than 70% of the free drive.\n")
+        write_text_atomic(out / "compare.md", "# Wander comparison\n\n" + compare_table(result) + note)
+        write_text_atomic(out / "compare.json", json.dumps({"meta": meta, "controllers": result}, indent=1))
+        fig = compare_figure(result)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=110)
+        write_bytes_atomic(out / "compare.png", buf.getvalue())
+        print(compare_table(result))
+        print(out)
+        return 0
+    scenes, poses, keys = random_rooms(k_rooms, 1, scene_cfg)
+    scene, pose, k_run = jax.tree.map(lambda a: a[0], (scenes, poses, keys))
+    t1 = time.perf_counter()
+    traj = jax.tree.map(np.asarray, make_wander(config, "classifier")(curious, scene, pose, k_run))
+    meta["run_s"] = round(time.perf_counter() - t1, 1)
+    m = metrics_json(metrics(jax.tree.map(jnp.asarray, traj), config.n_actions), config.physics.angles_deg)
+    write_text_atomic(out / "metrics.json", json.dumps({**m, "meta": meta}, indent=1))
+    savez_atomic(out / "trajectory.npz", **{f.name: getattr(traj, f.name) for f in dataclasses.fields(traj)})
+    fig = trajectory_figure(scene, traj)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    write_bytes_atomic(out / "trajectory.png", buf.getvalue())
+    write_gif(out / "wander.gif", scene, traj, config.physics.angles_deg)
+    print(json.dumps(m))
+    print(out)
+    return 0
