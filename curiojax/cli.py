@@ -92,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pose", type=float, nargs=3, metavar=("X", "Y", "YAW"), help="robot pose: m, m, rad")
     p.add_argument("--seed", type=int, default=0, help="random room and pose (ignored with --scene)")
     p.add_argument("--slots", type=int, nargs=3, default=None, metavar=("BOXES", "SPHERES", "CYLINDERS"),
-                   help="objects simulated per action: the nearest to its path of each kind (default 3 3 4)")
+                   help="objects simulated per action: the nearest to its path of each kind (default 4 4 6)")
     p.add_argument("--out", help="PNG picture of the seven simulated paths")
     p.set_defaults(func=_label)
 

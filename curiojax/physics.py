@@ -14,17 +14,27 @@ all, batched with `jax.vmap`:
   `drive_force` N), lateral speed held at 0 (wheels do not slip sideways: at most `lateral_force` N) and
   yaw rate (kv 20 N m s, at most `turn_torque` N m). Against what it cannot move the servo saturates and
   the robot stalls. The robot has no floor contact (its wheels are the servos).
-* Objects: K free bodies (`PhysicsConfig.k_objects`), the K objects of the room nearest the action's
-  swept corridor; the rest of the room is left out. Each slot carries three geoms of fixed types, a box,
-  a sphere and a convex-mesh cylinder (a 16-sided prism); per episode the slot's kind keeps one geom at
-  its true size and shrinks the other two to 1 mm at the body centre, where they touch nothing. Slots
-  with no object float still 10 m above the room (gravity compensated).
-* The MJX gap: MJX has no box-cylinder and no mesh-cylinder collision, so cylinders are convex meshes
-  (box-mesh, mesh-mesh, sphere-mesh and plane-mesh exist). A mesh cannot be resized in MJX by a geom size,
-  so the template holds a unit prism (radius 1, half-length 1) per slot and each episode scales the
-  model's convex-mesh leaves (vertices, face vertices, face normals by the inverse-transpose) by
-  (radius, radius, half-length); `tests/test_physics.py` checks this against a model compiled with the
-  scaled mesh, stepped by MuJoCo's C `mj_step`.
+* Objects: K free bodies in kind-typed slots (`PhysicsConfig.slots`, default 4 boxes, 4 spheres and 6
+  cylinders, upright and lying sharing one group): per group, the objects of the room nearest the
+  action's swept corridor; the rest of the room is left out. Each slot has one geom type fixed at compile
+  time, so that MJX collides one small group of same-type pairs per function, and sizes, poses and
+  inertias are written into the compiled model per episode. Slots with no object float still 10 m above
+  the room (gravity compensated).
+* The MJX gaps: MJX has no box-cylinder and no mesh-cylinder collision, and its plane-cylinder contact is
+  wrong for a cylinder standing upright on the floor (float32: the axis-parallel test `len < 1e-12` fails
+  on rounding noise and the contact points take a random direction, reported 6 cm deep; C MuJoCo is
+  right). So a cylinder is two geoms on one body: a primitive cylinder that meets only spheres and
+  cylinders (exact round contact), and a convex-mesh twin (a 16-sided prism) that meets the robot, boxes,
+  the floor and the walls (`_PARTNERS` routes each pair through contype/conaffinity bits). A mesh cannot
+  be resized in MJX by a geom size, so the template holds a unit prism per slot and each episode scales
+  its convex-mesh leaves (vertices, face vertices, face normals by the inverse-transpose) by
+  (radius, radius, half-length); `tests/test_physics.py` checks this against C `mj_step` on a model
+  compiled with the scaled mesh.
+* Cost: MJX collides every candidate pair at every step. `max_geom_pairs` = 3 keeps only the nearest
+  three pairs (by bounding sphere) of each same-type group and `max_contact_points` = 48 the deepest 48
+  contacts, so the constraint solver sees 192 rows instead of ~1,200. On one H200 at batch 4,096 this
+  ran 9x faster than colliding everything (148k against 16k env-steps/s, `results/bench/`), with the same
+  labels on 99.9% of random episodes.
 * Walls are planes (every object-wall pair is a cheap plane pair); the floor is a plane.
 * Every object has the same mass `object_mass` (40 kg) and friction 0.8 whatever its size, so that
   sliding any object needs mu m g = 314 N, far above the 40 N drive (boxes, upright cylinders and lying
@@ -40,6 +50,7 @@ roll when the axis is across the push (90 deg) and block along it (0 deg) and at
 'blocks' boundary of a lying 0.2 x 0.35 m cylinder 0.3 m ahead lies between 30 and 60 deg for C mj_step
 (60 and 75 deg roll: 0.50, 0.51 m of 0.6) but between 75 and 90 deg for MJX (60 and 75 deg: 0.23, 0.28 m
 with 10 Newton iterations, 0.39, 0.41 m with 20): oblique lying cylinders are where MJX and C part.
+(Boundary measured with the earlier all-mesh model; the robot, floor and walls still meet the mesh twin.)
 
 No silent garbage: an episode is `flagged` (and gets traversable=False; `drop_flagged` takes it out of a
 dataset and counts it) when a state turns non-finite, a contact penetrates deeper than `max_penetration`,
@@ -61,6 +72,7 @@ from curiojax.scene import ConfigError, RobotConfig, Scene
 
 PARK_HEIGHT = 10.0  # (m) where empty slots float
 MESH_SEGMENTS = 16
+MAX_OBJECT_SIZE = 0.4  # (m) the largest object of a random room (SceneConfig's default range)
 WALL_NAMES = ("wall_px", "wall_nx", "wall_py", "wall_ny")
 WALL_NORMALS = ((-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0))  # inward; wall i lies at -normal * room/2
 ROBOT_CLEARANCE = 0.01  # (m) the robot body's bottom above the floor
@@ -112,7 +124,7 @@ class PhysicsConfig:
     drive_time: float = 2.0
     turn_time: float = 0.8
     success_fraction: float = 0.7
-    slots: tuple[int, int, int] = (3, 3, 4)
+    slots: tuple[int, int, int] = (4, 4, 6)
     max_geom_pairs: int = 3
     max_contact_points: int = 48
     timestep: float = 0.01
@@ -255,9 +267,11 @@ def corridor_distance(scene: Scene, pose: jax.Array, heading: jax.Array, length:
 
 def make_episode(scene: Scene, pose: jax.Array, angle: jax.Array, config: PhysicsConfig = PhysicsConfig()) -> Episode:
     """The episode of action `angle` (rad) from `pose` (x, y, yaw) in `scene`: per slot group, the objects
-    nearest the corridor swept by the robot's centre (drive distance plus the robot's half-diagonal). Pure."""
+    nearest the corridor swept by the robot's centre (drive distance, the robot's half-length and the largest
+    object, which a pushed object can carry ahead of it). Pure."""
     heading = pose[2] + angle
-    reach = config.expected + 0.5 * math.hypot(RobotConfig().length, RobotConfig().width)
+    # a pushed object runs ahead of the robot's front face and can hit objects up to its own size further on
+    reach = config.expected + 0.5 * RobotConfig().length + MAX_OBJECT_SIZE
     gap = corridor_distance(scene, pose, heading, reach)
     group = kind_group(scene.kind)
     idx, active = [], []

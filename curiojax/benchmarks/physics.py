@@ -5,6 +5,7 @@ action, per kind of the object the robot touched first, and the share of flagged
 Writes results/bench/physics-<device>.json."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -44,30 +45,63 @@ def _timed(fn, arg, repeats):
 
 
 def label_stats(eps: ph.Episode, out: ph.Outcome, config: ph.PhysicsConfig) -> dict:
-    e, o = jax.tree.map(np.asarray, eps), jax.tree.map(np.asarray, out)
+    """Traversable rate per action and per kind of the first object the robot touched, flagged share."""
+    o = jax.tree.map(np.asarray, out)
     _, dropped = ph.drop_flagged(out)
-    n_act = len(config.angles_deg)
-    action = np.arange(e.turn.shape[0]) % n_act
+    action = np.arange(len(o.flagged)) % len(config.angles_deg)
     ok = ~o.flagged
     per_action = {f"{a:+.0f}": float(o.traversable[(action == i) & ok].mean()) for i, a in enumerate(config.angles_deg)}
-    # the slot nearest the corridor is slot 0; count episodes where the robot touched something
     per_kind = {}
-    for k, name in enumerate(sc.KIND_NAMES):
-        m = ok & o.contact & e.active[:, 0] & (e.kind[:, 0] == k)
+    for k, name in [(-1, "none")] + list(enumerate(sc.KIND_NAMES)):
+        m = ok & (o.first_kind == k)
         per_kind[name] = {"episodes": int(m.sum()), "traversable": float(o.traversable[m].mean()) if m.any() else None}
     return {"episodes": int(len(o.flagged)), "flagged_dropped": dropped, "flagged_share": float(o.flagged.mean()),
             "traversable_rate": float(o.traversable[ok].mean()), "contact_rate": float(o.contact[ok].mean()),
-            "per_action": per_action, "per_kind_nearest_touched": per_kind}
+            "per_action": per_action, "per_first_touched_kind": per_kind}
+
+
+def _c_pair(args):
+    """(label with the configured slots, label with every object of the room) by C mj_step, one episode."""
+    scene, pose, angle, config = args
+    ep = ph.make_episode(scene, pose, angle, config)
+    group = np.asarray(ph.kind_group(scene.kind))[np.asarray(scene.valid)]
+    everything = dataclasses.replace(config, slots=tuple(int((group == g).sum()) for g in range(3)))
+    near = ph.reference_outcome(ep, config)
+    full = ph.reference_outcome(ph.make_episode(scene, pose, angle, everything), everything)
+    return bool(near.traversable), bool(near.flagged), bool(full.traversable), bool(full.flagged)
+
+
+def agreement(n: int, config: ph.PhysicsConfig, out: ph.Outcome, seed: int = 0) -> dict:
+    """On the first n episodes of `episodes(., config, seed)`: MJX against C mj_step on the same model,
+    and the configured slots against every object of the room (both by C)."""
+    import multiprocessing
+    rooms = -(-n // len(config.angles_deg))
+    keys = jax.random.split(jax.random.PRNGKey(seed), rooms)
+    scenes = jax.jit(jax.vmap(sc.random_scene))(keys)
+    poses, scenes = jax.jit(jax.vmap(sc.place_robot))(jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), scenes)
+    angles = np.deg2rad(np.asarray(config.angles_deg, np.float32))
+    jobs = [(jax.tree.map(lambda a: np.asarray(a[i // len(angles)]), scenes), np.asarray(poses[i // len(angles)]),
+             np.float32(angles[i % len(angles)]), config) for i in range(n)]
+    with multiprocessing.get_context("spawn").Pool(os.cpu_count()) as pool:
+        res = np.array(pool.map(_c_pair, jobs))
+    o = jax.tree.map(lambda a: np.asarray(a)[:n], out)
+    ok = ~o.flagged & ~res[:, 1]
+    ok_all = ~res[:, 1] & ~res[:, 3]
+    return {"episodes": n, "mjx_vs_c_label_agreement": float((o.traversable == res[:, 0])[ok].mean()),
+            "mjx_vs_c_flag_agreement": float((o.flagged == res[:, 1]).mean()),
+            "slots_vs_all_objects_agreement_c": float((res[:, 0] == res[:, 2])[ok_all].mean()),
+            "compared_mjx_c": int(ok.sum()), "compared_slots_all": int(ok_all.sum())}
 
 
 def main(args) -> int:
     config = ph.PhysicsConfig()
     info = device_info()
     on_gpu = info["platform"] == "gpu"
-    batches = [16] if args.quick else ([256, 1024, 4096, 16384] if on_gpu else [64, 256])
+    batches = [16] if args.quick else ([256, 4096, 16384] if on_gpu else [64])
     simulate = ph.make_simulator(config)
     fn = jax.jit(jax.vmap(simulate))
-    result = {"benchmark": "physics", "device": info, "config": {"k_objects": config.k_objects,
+    result = {"benchmark": "physics", "device": info, "config": {"slots": list(config.slots), "max_geom_pairs": config.max_geom_pairs,
+              "max_contact_points": config.max_contact_points,
               "n_steps": config.n_steps, "timestep": config.timestep, "solver": f"Newton x{config.iterations}",
               "angles_deg": list(config.angles_deg)}, "rows": []}
     stats_eps = stats_out = None
@@ -85,8 +119,10 @@ def main(args) -> int:
         row = {"batch": b, "seconds_per_batch": sec, "episodes_per_s": b / sec,
                "env_steps_per_s": b * config.n_steps / sec, "first_call_s": first}
         result["rows"].append(row)
-        print(json.dumps(row))
+        print(json.dumps(row), flush=True)
         stats_eps, stats_out = eps, out
+        write_text_atomic(os.path.join(args.out_dir, f"physics-{args.tag or ('gpu' if on_gpu else 'cpu')}.json"),
+                          json.dumps(result, indent=1))  # a run cut short keeps its rows
         if sec > 120:  # the next batch would run past the device's 10-minute command limit
             break
     tag = args.tag or ("gpu" if on_gpu else "cpu")
@@ -94,6 +130,8 @@ def main(args) -> int:
     if stats_out is not None:
         result["labels"] = label_stats(stats_eps, stats_out, config)
         print(json.dumps(result["labels"]))
+        result["agreement"] = agreement(16 if args.quick else (448 if on_gpu else 84), config, stats_out)
+        print(json.dumps(result["agreement"]))
     write_text_atomic(path, json.dumps(result, indent=1))  # the rows are kept if the breakdown fails
     # where the time goes: the collision stage alone against a whole step
     from mujoco import mjx
