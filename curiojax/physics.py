@@ -60,7 +60,6 @@ a body moves faster than `max_speed` or spins faster than `max_spin`, or an obje
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp
@@ -95,7 +94,6 @@ def _con(bit: int) -> str:
 
 
 
-GROUPS = ("box", "sphere", "cylinder")  # slot groups: one geom type each (cylinders as convex meshes)
 
 
 def kind_group(kind):
