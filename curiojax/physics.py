@@ -34,7 +34,7 @@ all, batched with `jax.vmap`:
   three pairs (by bounding sphere) of each same-type group and `max_contact_points` = 48 the deepest 48
   contacts, so the constraint solver sees 192 rows instead of ~1,200. On one H200 at batch 4,096 this
   ran 9x faster than colliding everything (148k against 16k env-steps/s, `results/bench/`), with the same
-  labels on 99.9% of random episodes.
+  labels on 99.9% of random episodes (measured with slots (3, 3, 4), before the mesh-twin floor contact).
 * Walls are planes (every object-wall pair is a cheap plane pair); the floor is a plane.
 * Every object has the same mass `object_mass` (40 kg) and friction 0.8 whatever its size, so that
   sliding any object needs mu m g = 314 N, far above the 40 N drive (boxes, upright cylinders and lying
@@ -71,7 +71,6 @@ from curiojax.scene import ConfigError, RobotConfig, Scene
 
 PARK_HEIGHT = 10.0  # (m) where empty slots float
 MESH_SEGMENTS = 16
-MAX_OBJECT_SIZE = 0.4  # (m) the largest object of a random room (SceneConfig's default range)
 WALL_NAMES = ("wall_px", "wall_nx", "wall_py", "wall_ny")
 WALL_NORMALS = ((-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0))  # inward; wall i lies at -normal * room/2
 ROBOT_CLEARANCE = 0.01  # (m) the robot body's bottom above the floor
@@ -93,12 +92,15 @@ def _con(bit: int) -> str:
     return f'contype="{bit}" conaffinity="{_PARTNERS[bit]}"'
 
 
-
-
-
 def kind_group(kind):
     """Slot group (0 box, 1 sphere, 2 cylinder) of scene kind codes; upright and lying cylinders share one."""
-    return jnp.minimum(kind, 2) if isinstance(kind, jax.Array) else np.minimum(kind, 2)
+    return jnp.minimum(kind, 2)
+
+
+def slots_for_every_object(scene: Scene) -> tuple[int, int, int]:
+    """`PhysicsConfig.slots` that hold every object of `scene` (one, unbatched; concrete, not traced)."""
+    group = np.asarray(kind_group(scene.kind))[np.asarray(scene.valid)]
+    return tuple(int((group == g).sum()) for g in range(3))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -269,7 +271,7 @@ def make_episode(scene: Scene, pose: jax.Array, angle: jax.Array, config: Physic
     object, which a pushed object can carry ahead of it). Pure."""
     heading = pose[2] + angle
     # a pushed object runs ahead of the robot's front face and can hit objects up to its own size further on
-    reach = config.expected + 0.5 * RobotConfig().length + MAX_OBJECT_SIZE
+    reach = config.expected + 0.5 * RobotConfig().length + sc.SceneConfig().max_size
     gap = corridor_distance(scene, pose, heading, reach)
     group = kind_group(scene.kind)
     idx, active = [], []

@@ -19,8 +19,7 @@ from curiojax.featurize import n_features
 
 def small_physics() -> ph.PhysicsConfig:
     """One object slot (a box) per episode: the cheapest MJX model to compile."""
-    names = {f.name for f in dataclasses.fields(ph.PhysicsConfig)}
-    return ph.PhysicsConfig(slots=(1, 0, 0)) if "slots" in names else ph.PhysicsConfig(k_objects=1)
+    return ph.PhysicsConfig(slots=(1, 0, 0))
 
 
 TINY = D.DataConfig(train_poses=6, test_poses=4, objects=10, room_size=2.0, batch=4, physics=small_physics())

@@ -1,5 +1,6 @@
 """Physics labels: canonical one-object scenes (MJX), MJX against C mj_step, K nearest objects against
 all, flags. One MJX compile (one slot per kind) serves the whole module; the rest is C MuJoCo."""
+import dataclasses
 import math
 
 import jax
@@ -57,8 +58,7 @@ def mjx_outcomes():
     wall = ph.make_episode(one_object(sc.SPHERE, [.1] * 3, 0.05, 0.0, 1.2), jnp.array([1.0, 0.0, 0.0]),
                            jnp.float32(0.0), CFG)  # 0.275 m from the +x wall, object off the path
     small = one_object(sc.SPHERE, [.1] * 3, 0.05, 0.0, 0.7)
-    small = sc.Scene(**{**{f: getattr(small, f) for f in ("kind", "size", "xy", "yaw", "valid", "wall_height")},
-                        "room_size": jnp.float32(2.0)})
+    small = dataclasses.replace(small, room_size=jnp.float32(2.0))
     wall_small = ph.make_episode(small, jnp.array([0.5, 0.0, 0.0]), jnp.float32(0.0), CFG)  # 2 m room: wall 0.275 m ahead
     # an object left overlapping the robot: the contact starts 0.1 m deep and must be flagged
     overlap = ph.make_episode(one_object(sc.BOX, [.3, .3, .3], -0.35), POSE, jnp.float32(0.0), CFG)
@@ -114,8 +114,7 @@ def test_k_nearest_objects_give_the_labels_of_all_objects():
         for angle in (0.0, 20.0, -40.0, 60.0):
             a = jnp.float32(math.radians(angle))
             near = ph.reference_outcome(ph.make_episode(scene, pose, a, cfg), cfg)
-            group = np.asarray(ph.kind_group(scene.kind))[np.asarray(scene.valid)]
-            all_cfg = ph.PhysicsConfig(slots=tuple(int((group == g).sum()) for g in range(3)))
+            all_cfg = ph.PhysicsConfig(slots=ph.slots_for_every_object(scene))
             full = ph.reference_outcome(ph.make_episode(scene, pose, a, all_cfg), all_cfg)
             agree += bool(near.traversable) == bool(full.traversable)
             total += 1

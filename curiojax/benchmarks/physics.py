@@ -20,21 +20,27 @@ from curiojax.benchmarks.scan import device_info
 from curiojax.io import write_text_atomic
 
 
-def episodes(n: int, config: ph.PhysicsConfig, seed: int = 0) -> ph.Episode:
-    """n episodes: random 100-object 3 x 3 m rooms and poses, actions cycling through config.angles_deg."""
-    rooms = -(-n // len(config.angles_deg))
-    keys = jax.random.split(jax.random.PRNGKey(seed), rooms)
+def random_rooms(n: int, config: ph.PhysicsConfig, seed: int = 0):
+    """Enough random 100-object 3 x 3 m rooms for n episodes (one pose each, every action): (scenes with a
+    leading room axis, poses (R, 3)). The room count fixes the keys, so n must be the same to get the same
+    rooms."""
+    keys = jax.random.split(jax.random.PRNGKey(seed), -(-n // len(config.angles_deg)))
     scenes = jax.jit(jax.vmap(sc.random_scene))(keys)
     poses, scenes = jax.jit(jax.vmap(sc.place_robot))(jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), scenes)
+    return scenes, poses
+
+
+def room_episodes(scenes, poses, n: int, config: ph.PhysicsConfig) -> ph.Episode:
+    """The first n episodes of `random_rooms`' rooms, actions cycling through config.angles_deg."""
     angles = jnp.deg2rad(jnp.asarray(config.angles_deg, jnp.float32))
-    per_room = jax.vmap(make_room_episodes(config), in_axes=(0, 0, None))
-    eps = jax.jit(per_room)(scenes, poses, angles)
+    per_action = lambda scene, pose: jax.vmap(ph.make_episode, in_axes=(None, None, 0, None))(scene, pose, angles, config)
+    eps = jax.jit(jax.vmap(per_action))(scenes, poses)
     return jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:])[:n], eps)
 
 
-def make_room_episodes(config):
-    return lambda scene, pose, angles: jax.vmap(ph.make_episode, in_axes=(None, None, 0, None))(
-        scene, pose, angles, config)
+def episodes(n: int, config: ph.PhysicsConfig, seed: int = 0) -> ph.Episode:
+    """n episodes: random 100-object 3 x 3 m rooms and poses, actions cycling through config.angles_deg."""
+    return room_episodes(*random_rooms(n, config, seed), n, config)
 
 
 def _timed(fn, arg, repeats):
@@ -44,7 +50,7 @@ def _timed(fn, arg, repeats):
     return (time.perf_counter() - t0) / repeats, out
 
 
-def label_stats(eps: ph.Episode, out: ph.Outcome, config: ph.PhysicsConfig) -> dict:
+def label_stats(out: ph.Outcome, config: ph.PhysicsConfig) -> dict:
     """Traversable rate per action and per kind of the first object the robot touched, flagged share."""
     o = jax.tree.map(np.asarray, out)
     _, dropped = ph.drop_flagged(out)
@@ -63,28 +69,24 @@ def label_stats(eps: ph.Episode, out: ph.Outcome, config: ph.PhysicsConfig) -> d
 def _c_pair(args):
     """(label with the configured slots, label with every object of the room) by C mj_step, one episode."""
     scene, pose, angle, config = args
-    ep = ph.make_episode(scene, pose, angle, config)
-    group = np.asarray(ph.kind_group(scene.kind))[np.asarray(scene.valid)]
-    everything = dataclasses.replace(config, slots=tuple(int((group == g).sum()) for g in range(3)))
-    near = ph.reference_outcome(ep, config)
+    everything = dataclasses.replace(config, slots=ph.slots_for_every_object(scene))
+    near = ph.reference_outcome(ph.make_episode(scene, pose, angle, config), config)
     full = ph.reference_outcome(ph.make_episode(scene, pose, angle, everything), everything)
     return bool(near.traversable), bool(near.flagged), bool(full.traversable), bool(full.flagged)
 
 
-def agreement(n: int, config: ph.PhysicsConfig, out: ph.Outcome, seed: int = 0) -> dict:
-    """On the first n episodes of `episodes(., config, seed)`: MJX against C mj_step on the same model,
-    and the configured slots against every object of the room (both by C)."""
+def agreement(n: int, config: ph.PhysicsConfig, out: ph.Outcome, scenes, poses) -> dict:
+    """On the first n episodes of the rooms (`random_rooms`) that gave `out`: MJX against C mj_step on the
+    same model, and the configured slots against every object of the room (both by C)."""
     import multiprocessing
-    rooms = -(-n // len(config.angles_deg))
-    keys = jax.random.split(jax.random.PRNGKey(seed), rooms)
-    scenes = jax.jit(jax.vmap(sc.random_scene))(keys)
-    poses, scenes = jax.jit(jax.vmap(sc.place_robot))(jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), scenes)
+    n = min(n, len(out.flagged))
+    a = len(config.angles_deg)
     angles = np.deg2rad(np.asarray(config.angles_deg, np.float32))
-    jobs = [(jax.tree.map(lambda a: np.asarray(a[i // len(angles)]), scenes), np.asarray(poses[i // len(angles)]),
-             np.float32(angles[i % len(angles)]), config) for i in range(n)]
+    jobs = [(jax.tree.map(lambda x: np.asarray(x[i // a]), scenes), np.asarray(poses[i // a]), angles[i % a], config)
+            for i in range(n)]
     with multiprocessing.get_context("spawn").Pool(os.cpu_count()) as pool:
         res = np.array(pool.map(_c_pair, jobs))
-    o = jax.tree.map(lambda a: np.asarray(a)[:n], out)
+    o = jax.tree.map(lambda x: np.asarray(x)[:n], out)
     ok = ~o.flagged & ~res[:, 1]
     ok_all = ~res[:, 1] & ~res[:, 3]
     return {"episodes": n, "mjx_vs_c_label_agreement": float((o.traversable == res[:, 0])[ok].mean()),
@@ -104,9 +106,12 @@ def main(args) -> int:
               "max_contact_points": config.max_contact_points,
               "n_steps": config.n_steps, "timestep": config.timestep, "solver": f"Newton x{config.iterations}",
               "angles_deg": list(config.angles_deg)}, "rows": []}
-    stats_eps = stats_out = None
+    tag = args.tag or ("gpu" if on_gpu else "cpu")
+    path = os.path.join(args.out_dir, f"physics-{tag}.json")
+    stats = None
     for b in batches:
-        eps = episodes(b, config)
+        rooms = random_rooms(b, config)
+        eps = room_episodes(*rooms, b, config)
         try:
             t0 = time.perf_counter()
             out = jax.block_until_ready(fn(eps))
@@ -120,17 +125,15 @@ def main(args) -> int:
                "env_steps_per_s": b * config.n_steps / sec, "first_call_s": first}
         result["rows"].append(row)
         print(json.dumps(row), flush=True)
-        stats_eps, stats_out = eps, out
-        write_text_atomic(os.path.join(args.out_dir, f"physics-{args.tag or ('gpu' if on_gpu else 'cpu')}.json"),
-                          json.dumps(result, indent=1))  # a run cut short keeps its rows
+        stats = out, rooms
+        write_text_atomic(path, json.dumps(result, indent=1))  # a run cut short keeps its rows
         if sec > 120:  # the next batch would run past the device's 10-minute command limit
             break
-    tag = args.tag or ("gpu" if on_gpu else "cpu")
-    path = os.path.join(args.out_dir, f"physics-{tag}.json")
-    if stats_out is not None:
-        result["labels"] = label_stats(stats_eps, stats_out, config)
+    if stats is not None:
+        stats_out, (scenes, poses) = stats
+        result["labels"] = label_stats(stats_out, config)
         print(json.dumps(result["labels"]))
-        result["agreement"] = agreement(16 if args.quick else (448 if on_gpu else 84), config, stats_out)
+        result["agreement"] = agreement(16 if args.quick else (448 if on_gpu else 84), config, stats_out, scenes, poses)
         print(json.dumps(result["agreement"]))
     write_text_atomic(path, json.dumps(result, indent=1))  # the rows are kept if the breakdown fails
     # where the time goes: the collision stage alone against a whole step
