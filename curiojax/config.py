@@ -21,12 +21,12 @@ from pathlib import Path
 from typing import Any
 
 from curiojax import learner
-from curiojax.grid import GridConfig, Setting
+from curiojax.grid import SCALINGS, GridConfig, Setting
 from curiojax.scene import ConfigError
 
 # [data] keys and their defaults: the paper's protocol (DataConfig's keyword arguments).
 DATA_DEFAULTS: dict[str, Any] = dict(train_poses=3000, test_poses=2000, objects=100, room_size=3.0, seed=0,
-                                     batch=256)
+                                     batch=256, engine="auto")
 # (key, kind, (lo, hi)) of [data]; ranges checked here so that a bad file fails before any data is drawn.
 _DATA_KEYS = {
     "train_poses": (int, 2, 10_000_000),
@@ -36,9 +36,10 @@ _DATA_KEYS = {
     "seed": (int, 0, 2**31 - 1),
     "batch": (int, 1, 65_536),
 }
+ENGINES = ("auto", "mjx", "c")  # = dataset.ENGINES (not imported from there: it pulls in the physics)
 _SET_KEYS = ("tau", "n_bootstrap", "rules")
 _LEARN_KEYS = ("actions", "orderings", "tau", "n_bootstrap", "rules", "grid", "checkpoints", "curve_every",
-               "features", "neighbours", "C", "seed", "reprocess", "lasvm_candidates", "ceiling", "part_actions")
+               "features", "neighbours", "C", "seed", "reprocess", "lasvm_candidates", "ceiling", "part_actions", "scaling")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,7 +71,8 @@ class LearnConfig:
     clipped to the data's feature count. neighbours: ReliefF's k. C: SVM hinge weight. seed: orderings
     and LASVM draws. reprocess: greedy steps after each interaction. lasvm_candidates: candidates per
     LASVM pick. ceiling: also train the batch SVM on all candidates. part_actions: actions per part of
-    the results folder (the unit of resume), None = "auto" (see `curiojax.sweep.part_size`)."""
+    the results folder (the unit of resume), None = "auto" (see `curiojax.sweep.part_size`). scaling:
+    the features the SVM sees (`grid.GridConfig.scaling`: "none" or "bootstrap")."""
 
     actions: tuple[int, ...] | None = None
     orderings: int = 10
@@ -85,6 +87,7 @@ class LearnConfig:
     lasvm_candidates: int = 50
     ceiling: bool = True
     part_actions: int | None = None
+    scaling: str = "none"
 
     @property
     def settings(self) -> tuple[Setting, ...]:
@@ -98,7 +101,7 @@ class LearnConfig:
         """The grid of `curiojax.grid` for data with n_features features (m clipped to it)."""
         return GridConfig(settings=self.settings, n_orderings=self.orderings, n_select=min(self.features, n_features),
                           relief_k=self.neighbours, report_at=self.checkpoints, curve_every=self.curve_every,
-                          svm=self.svm())
+                          svm=self.svm(), scaling=self.scaling)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,8 +169,11 @@ def parse(text: str, name: str = "sweep", source: str = "sweep file") -> SweepCo
 
 
 def _parse_data(t: dict) -> dict[str, Any]:
-    _known(t, tuple(_DATA_KEYS), "data.")
+    _known(t, tuple(_DATA_KEYS) + ("engine",), "data.")
     out = dict(DATA_DEFAULTS)
+    if "engine" in t:
+        _check(t["engine"] in ENGINES, "data.engine", " or ".join(f'"{e}"' for e in ENGINES), t["engine"])
+        out["engine"] = t["engine"]
     for key, (kind, lo, hi) in _DATA_KEYS.items():
         if key in t:
             v = _int(t[key], f"data.{key}", lo, hi) if kind is int else _float(t[key], f"data.{key}", lo, hi)
@@ -220,6 +226,9 @@ def _parse_learn(t: dict) -> LearnConfig:
     _check(pa == "auto" or (isinstance(pa, int) and not isinstance(pa, bool) and 1 <= pa <= 1023),
            "learn.part_actions", '"auto" or an integer in 1..1023', pa)
     kw["part_actions"] = None if pa == "auto" else pa
+    scaling = t.get("scaling", d.scaling)
+    _check(scaling in SCALINGS, "learn.scaling", " or ".join(f'"{v}"' for v in SCALINGS), scaling)
+    kw["scaling"] = scaling
     return LearnConfig(**kw)
 
 

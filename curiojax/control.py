@@ -38,8 +38,9 @@ Per-step records are a `Trajectory`; `metrics` reduces one (or a batch, vmapped)
 metrics.json and the comparison (`compare`).
 
 `Classifiers` are trained by `train_classifiers` as in the paper and `grid.py` (a random ordering of the
-training pool; ReliefF on its first n_bootstrap samples picks the top-m features per action; standardised
-with the bootstrap set's mean and std, a std below 1e-6 counts as 1; the online SVM with the curiosity band
+training pool; ReliefF on its first n_bootstrap samples picks the top-m features per action; scaled as
+`grid.GridConfig.scaling` says (default "none"; "bootstrap": the bootstrap set's mean and std, a std
+below 1e-6 counts as 1); the online SVM with the curiosity band
 over the rest of the ordering, `learner.fit_online`; weights `learner.primal`), and saved as a pickle-free
 npz (`save_classifiers` / `load_classifiers`).
 """
@@ -59,6 +60,7 @@ from curiojax import learner, relief
 from curiojax import physics as ph
 from curiojax import scene as sc
 from curiojax.featurize import features, n_features
+from curiojax.grid import SCALINGS
 from curiojax.io import savez_atomic
 from curiojax.perception import PerceptionConfig
 from curiojax.scanner import scan
@@ -101,7 +103,8 @@ class Classifiers:
 
 def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float = 0.5, rule: str = "curious",
                       budget: int | None = None, n_select: int = 2500, relief_k: int = 10,
-                      svm: learner.SVMConfig = learner.SVMConfig()) -> tuple[Classifiers, dict]:
+                      svm: learner.SVMConfig = learner.SVMConfig(),
+                      scaling: str = "none") -> tuple[Classifiers, dict]:
     """Trains one classifier per action on a dataset's training pool, as in the paper.
 
     dataset: anything with X_train (n, F) and y_train (A, n) in {0, 1} (`dataset.Dataset`, `grid.LearnData`).
@@ -109,7 +112,8 @@ def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float
     n_bootstrap: labelled before the stream; ReliefF runs on them. tau: curiosity threshold (margin units;
     inf: interact with every candidate). rule: `learner.RULES`. budget: stop after this many interactions
     (bootstrap included; None: the whole pool). The paper's controller: tau = 0.5, n_bootstrap = 50; the
-    no-curiosity baseline: tau = inf, budget = 400. n_select: m, clipped to F.
+    no-curiosity baseline: tau = inf, budget = 400. n_select: m, clipped to F. scaling: as
+    `grid.GridConfig.scaling` ("none": mean 0 and std 1 in the Classifiers).
 
     Returns the Classifiers and a JSON-ready dict of how they were trained (interactions per action,
     whether the budget was reached).
@@ -122,6 +126,7 @@ def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float
            f"an integer in 2..{n - 1} (the pool has {n} candidates)", n_bootstrap)
     _check(float(tau) >= 0, "tau", "in [0, inf]", tau)
     _check(rule in learner.RULES, "rule", f"one of {sorted(learner.RULES)}", rule)
+    _check(scaling in SCALINGS, "scaling", f"one of {', '.join(SCALINGS)}", scaling)
     _check(budget is None or (isinstance(budget, int) and budget >= 1), "budget", "None or an integer >= 1", budget)
     m = min(int(n_select), d)
     k_perm, k_learn = jax.random.split(key)
@@ -134,9 +139,12 @@ def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float
     for a in range(y.shape[0]):
         top = np.asarray(_relief_top(jnp.asarray(Xp[:n_bootstrap]), jnp.asarray(yp[a, :n_bootstrap]), relief_k, m))
         Z = Xp[:, top]
-        mu = Z[:n_bootstrap].mean(0)
-        sd = Z[:n_bootstrap].std(0)
-        sd = np.where(sd > 1e-6, sd, 1.0).astype(np.float32)  # as grid.py: a constant feature is centred only
+        if scaling == "bootstrap":
+            mu = Z[:n_bootstrap].mean(0)
+            sd = Z[:n_bootstrap].std(0)
+            sd = np.where(sd > 1e-6, sd, 1.0).astype(np.float32)  # as grid.py: a constant feature is centred only
+        else:
+            mu, sd = np.zeros(m, np.float32), np.ones(m, np.float32)
         Zs = (Z - mu) / sd
         ckpt = None if budget is None else (budget,)
         w, b, res = learner.fit_online(Zs, yp[a], n_bootstrap, tau, rule, jax.random.fold_in(k_learn, a), ckpt, svm)

@@ -6,7 +6,10 @@ second room drawn with the same statistics gives `test_poses` test poses. Per po
 `featurize.features`) and is labelled by physics (`physics.make_labeller`: one MJX episode per action, in
 the order of `PhysicsConfig.angles_deg`, applied to the room as cleared at that pose). One jitted step per
 batch of `batch` poses does all of it on the device: poses -> scans -> features -> labels, `jax.vmap` over
-the batch; each room is drawn on the device once (`scene.random_scene`) and passed to every batch.
+the batch; each room is drawn on the device once (`scene.random_scene`) and passed to every batch. On a
+CPU (`DataConfig.engine` "c", the default there) the step stops at the episodes and MuJoCo's C `mj_step`
+labels them on the host's cores while the next batch is scanned: same model, same checks, ~100x the
+speed of MJX on a CPU (MJX and C agree on the labels: tests/test_physics.py).
 
 Randomness: key = PRNGKey(seed); split(key) -> (rooms, poses); split(rooms) -> (train room, test room);
 split(poses) -> (train poses, test poses); draw i of a split uses fold_in(its pose key, i). So a pose does
@@ -26,7 +29,8 @@ key                            shape        dtype, meaning (units)
 =============================  ===========  ==========================================================
 format                         ()           str "curiojax-dataset/1"
 config_json, config_hash       ()           str: `dataclasses.asdict(DataConfig)` as JSON; `config_hash`
-labeller                       ()           str: "mjx" (physics.make_labeller) or the injected function
+labeller                       ()           str: the engine, "mjx" (physics.make_labeller) or "c"
+                                            (physics.ReferencePool), or the injected function
 versions_json, device          ()           str: package versions; the device that built it
 actions_deg                    (A,)         float32 turn of each action (deg, counter-clockwise)
 expected, success_fraction     ()           float32 free-drive displacement (m); label threshold (1)
@@ -67,6 +71,7 @@ round trip is exact (checked for every pose when the file is written, and by tes
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -92,6 +97,7 @@ from curiojax.scene import KIND_NAMES, ConfigError, Scene, SceneConfig, _check, 
 FORMAT = "curiojax-dataset/1"
 MAX_DRAW_FACTOR = 2  # at most this many times the requested poses are drawn per split
 SPLITS = ("train", "test")
+ENGINES = ("auto", "mjx", "c")
 # Modules whose code shapes the data: their source is part of the hash, so an edited physics or scanner
 # never silently reuses a stale cache.
 _SOURCES = ("scene", "scanner", "featurize", "perception", "physics", "mjcf", "dataset")
@@ -108,9 +114,12 @@ class DataConfig:
     train_poses, test_poses: poses kept (unflagged) from the training and the test room. objects: object
     slots of each room; room_size: its side (m); both override `perception.scene`. seed: the random seed.
     batch: poses per jitted step (memory/speed; it is in the hash, as XLA may round differently at another
-    batch size). physics: the labels (`physics.PhysicsConfig`). perception: robot, scanner and features
-    (`perception.PerceptionConfig`); its scene is the room statistics, with n_objects = objects and
-    room_size = room_size.
+    batch size). engine: who steps the physics: "mjx" (inside the jitted step, on the device), "c"
+    (MuJoCo's C `mj_step` on the host's cores, `physics.ReferencePool`, the same model; on a CPU it is
+    ~100x faster than MJX) or "auto" (resolved at construction: "c" when JAX's default backend is the
+    CPU, else "mjx"); the resolved engine is in the hash. physics: the labels (`physics.PhysicsConfig`).
+    perception: robot, scanner and features (`perception.PerceptionConfig`); its scene is the room
+    statistics, with n_objects = objects and room_size = room_size.
     """
 
     train_poses: int = 3000
@@ -119,6 +128,7 @@ class DataConfig:
     room_size: float = 3.0
     seed: int = 0
     batch: int = 256
+    engine: str = "auto"
     physics: ph.PhysicsConfig = ph.PhysicsConfig()
     perception: PerceptionConfig = PerceptionConfig()
 
@@ -137,6 +147,9 @@ class DataConfig:
         _check(is_int(self.seed) and 0 <= self.seed < 2 ** 31, "seed", "an integer in [0, 2^31 - 1]", self.seed)
         _check(is_int(self.batch) and 1 <= self.batch <= 65_536, "batch", "an integer in [1, 65536]", self.batch)
         _check(isinstance(self.physics, ph.PhysicsConfig), "physics", "a PhysicsConfig", self.physics)
+        _check(self.engine in ENGINES, "engine", f"one of {', '.join(ENGINES)}", self.engine)
+        if self.engine == "auto":
+            object.__setattr__(self, "engine", "c" if jax.default_backend() == "cpu" else "mjx")
         # Normalised so that equal configurations print (and hash) the same: 3 and 3.0 m are one room.
         for name in ("train_poses", "test_poses", "objects", "seed", "batch"):
             object.__setattr__(self, name, int(getattr(self, name)))
@@ -202,28 +215,31 @@ def _count_dtype(pixels: int):
 
 
 @functools.lru_cache(maxsize=8)
-def _batch_step(perception: PerceptionConfig, physics: ph.PhysicsConfig, batch: int, labeller):
+def _batch_step(perception: PerceptionConfig, physics: ph.PhysicsConfig, batch: int, labeller, engine: str = "mjx"):
     """The jitted step (scene, pose key, first draw index, hist_table) -> dict of (batch, ...) arrays.
-    Cached per (robot/scanner/features, physics, batch, labeller): `perceive` reads the room only from the
-    scene pytree, so rooms of other sizes (same slot count) reuse the compiled step."""
+    Cached per (robot/scanner/features, physics, batch, labeller, engine): `perceive` reads the room only
+    from the scene pytree, so rooms of other sizes (same slot count) reuse the compiled step. With
+    engine "c" (and no labeller) the step gives each pose's episodes ("episodes": `physics.Episode` of
+    (batch, A, ...)) instead of its labels, for the host to step."""
+    on_host = labeller is None and engine == "c"
     label = ph.make_labeller(physics) if labeller is None else labeller
+    angles = jnp.deg2rad(jnp.asarray(physics.angles_deg, jnp.float32))
     pixels = _pixels(perception)
     channels = perception.features.channels
     count_dtype = _count_dtype(pixels)
 
     def one(scene: Scene, key: jax.Array, table: jax.Array) -> dict:
         pose, here, feats, info = perceive(scene, key, perception)
-        out = label(here, pose)
         grids = feats.reshape(-1, channels)
         hist = grids[:, N_DIST:]
         counts = jnp.clip(jnp.round(hist * pixels), 0, pixels).astype(jnp.int32)
         row = {"poses": pose, "present": here.valid, "feats": feats, "dist": grids[:, :N_DIST],
                "hist": counts.astype(count_dtype), "exact": jnp.all(table[counts] == hist),
-               "uncertified_rays": info.uncertified_rays, "inexact_rays": info.inexact_rays,
-               "traversable": out.traversable, "flagged": out.flagged,
-               "displacement": out.displacement.astype(jnp.float32), "contact": out.contact}
-        if hasattr(out, "first_kind"):
-            row["first_kind"] = out.first_kind.astype(jnp.int8)
+               "uncertified_rays": info.uncertified_rays, "inexact_rays": info.inexact_rays}
+        if on_host:
+            row["episodes"] = jax.vmap(ph.make_episode, in_axes=(None, None, 0, None))(here, pose, angles, physics)
+        else:
+            row.update(_label_row(label(here, pose)))
         return row
 
     @jax.jit
@@ -234,9 +250,18 @@ def _batch_step(perception: PerceptionConfig, physics: ph.PhysicsConfig, batch: 
     return step
 
 
+def _label_row(out) -> dict:
+    """The label columns of a row from an Outcome-like object (jax or numpy) of shape (A,) or (B, A)."""
+    row = {"traversable": out.traversable, "flagged": out.flagged,
+           "displacement": out.displacement.astype(np.float32), "contact": out.contact}
+    if hasattr(out, "first_kind"):
+        row["first_kind"] = out.first_kind.astype(np.int8)
+    return row
+
+
 def _step_for(cfg: DataConfig, labeller):
     generic = dataclasses.replace(cfg.perception, scene=SceneConfig())  # the step does not read it
-    return _batch_step(generic, cfg.physics, cfg.batch, labeller)
+    return _batch_step(generic, cfg.physics, cfg.batch, labeller, cfg.engine)
 
 
 _draw_room = jax.jit(random_scene, static_argnums=1)
@@ -247,9 +272,10 @@ def _keys(seed: int):
     return dict(zip(SPLITS, jax.random.split(k_rooms))), dict(zip(SPLITS, jax.random.split(k_poses)))
 
 
-def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, n_actions) -> dict:
+def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, n_actions, pool=None) -> dict:
     """Runs batches until `need` unflagged poses exist among the first MAX_DRAW_FACTOR * need draws.
-    Returns the split's host arrays (batch rows concatenated, in draw order)."""
+    Returns the split's host arrays (batch rows concatenated, in draw order). pool: the
+    `physics.ReferencePool` that labels the episodes of engine "c"."""
     b = cfg.batch
     max_draws = MAX_DRAW_FACTOR * need
     kept, rejected = [], []  # per batch: dicts of numpy rows
@@ -267,6 +293,8 @@ def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, 
             break
         first, out = pending.pop(0)
         host = jax.device_get({k: v for k, v in out.items() if k != "feats"})
+        if "episodes" in host:
+            host.update(_label_row(pool.outcomes(host.pop("episodes"))))
         if not host["exact"].all():  # a histogram value not k / P: keep the float32 values as they are
             host["hist"] = np.asarray(out["feats"]).reshape(*host["dist"].shape[:2], -1)[..., N_DIST:]
         del out
@@ -309,9 +337,9 @@ def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, 
     return rows
 
 
-def _labeller_tag(labeller) -> str:
+def _labeller_tag(labeller, engine: str = "mjx") -> str:
     if labeller is None:
-        return "mjx"
+        return engine
     return f"{getattr(labeller, '__module__', '?')}.{getattr(labeller, '__qualname__', type(labeller).__name__)}"
 
 
@@ -337,7 +365,7 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
     stored, and a cached file of another labeller is rebuilt. progress: one line per batch on stderr.
     """
     digest = config_hash(cfg)
-    tag = _labeller_tag(labeller)
+    tag = _labeller_tag(labeller, cfg.engine)
     path = Path(cache_dir) / f"{digest}.npz"
     if path.exists() and _cached(path, digest, tag):
         if progress:
@@ -349,9 +377,17 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
     room_keys, pose_keys = _keys(cfg.seed)
     arrays = {}
     has_kind = None
-    for name, need in zip(SPLITS, (cfg.train_poses, cfg.test_poses)):
-        scene = _draw_room(room_keys[name], cfg.perception.scene)
-        rows = _draw_split(name, step, scene, pose_keys[name], need, cfg, table, progress, n_actions)
+    scenes = {name: _draw_room(room_keys[name], cfg.perception.scene) for name in SPLITS}
+    rows_of = {}
+    with contextlib.ExitStack() as stack:
+        pool = None
+        if labeller is None and cfg.engine == "c":
+            pool = stack.enter_context(ph.ReferencePool(cfg.physics))
+        for name, need in zip(SPLITS, (cfg.train_poses, cfg.test_poses)):
+            rows_of[name] = _draw_split(name, step, scenes[name], pose_keys[name], need, cfg, table, progress,
+                                        n_actions, pool)
+    for name in SPLITS:
+        scene, rows = scenes[name], rows_of[name]
         has_kind = "first_kind" in rows
         s = jax.tree.map(np.asarray, scene)
         arrays.update({

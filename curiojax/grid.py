@@ -3,8 +3,7 @@
 For every ordering (a random permutation of the candidate pool) and every distinct n_bootstrap, the
 first n_bootstrap candidates of the ordering are the bootstrap set: ReliefF on it picks the top-m
 features of each action (the distances are shared by the actions, which differ only in y), the
-features are standardised with the bootstrap set's mean and standard deviation (a feature whose std
-there is below 1e-6 is centred only), and the SVM of `curiojax.learner` is trained on it and then run
+features are scaled as `GridConfig.scaling` says, and the SVM of `curiojax.learner` is trained on it and then run
 over the rest of the ordering under each setting with that n_bootstrap. The models kept at the
 checkpoints (`GridConfig.checkpoints`: every `curve_every` interactions and the `report_at` counts) are
 scored on the test set at the end, in one product per action and n_bootstrap for all its settings.
@@ -79,6 +78,7 @@ class Setting:
 # Fig. 5: n_bootstrap at tau = 0.5; Fig. 6: tau at n_bootstrap = 50 (its tau = 0.5 run repeats one of Fig. 5's).
 PAPER_SETTINGS = (tuple(Setting("curious", nb, 0.5) for nb in (10, 25, 50, 100))
                   + tuple(Setting("curious", 50, t) for t in (0.05, 0.1, 0.5, 1.0, math.inf)))
+SCALINGS = ("none", "bootstrap")
 BEYOND_SETTINGS = (Setting("random", 50, math.inf), Setting("lasvm", 50, math.inf))
 
 
@@ -87,7 +87,10 @@ class GridConfig:
     """settings: the (rule, n_bootstrap, tau) cells. n_orderings: random orderings of the pool.
     n_select: features kept by ReliefF (m). relief_k: ReliefF hits and misses per sample.
     report_at: interaction counts reported; curve_every: learning-curve spacing (interactions).
-    svm: the learner's settings. orderings_per_chunk: orderings run at once (None: as fit memory)."""
+    svm: the learner's settings. orderings_per_chunk: orderings run at once (None: as fit memory).
+    scaling: what the SVM sees of the selected features: "none", the features as they are (metres and
+    histogram fractions), or "bootstrap", each standardised with the bootstrap set's mean and std (a
+    std below 1e-6 counts as 1). See SCALINGS for the measured choice."""
 
     settings: tuple[Setting, ...] = PAPER_SETTINGS
     n_orderings: int = 10
@@ -97,6 +100,7 @@ class GridConfig:
     curve_every: int = 10
     svm: learner.SVMConfig = learner.SVMConfig()
     orderings_per_chunk: int | None = None
+    scaling: str = "none"
 
     @property
     def checkpoints(self) -> tuple[int, ...]:
@@ -130,6 +134,7 @@ class GridConfig:
         _check(self.svm.n_candidates >= 1, "svm.n_candidates", ">= 1", self.svm.n_candidates)
         _check(self.orderings_per_chunk is None or self.orderings_per_chunk >= 1, "orderings_per_chunk",
                "None or >= 1", self.orderings_per_chunk)
+        _check(self.scaling in SCALINGS, "scaling", f"one of {', '.join(SCALINGS)}", self.scaling)
 
 
 @jax.tree_util.register_dataclass
@@ -237,16 +242,17 @@ def _one_ordering(data: LearnData, XT_test: jax.Array, cfg: GridConfig, key: jax
     XT_pool = data.X_train[perm].T
 
     def prepare(args):
-        """Standardised pool (m, n) and test (m, n_test) features of one (action, U) and the Gram (n, n)."""
+        """Scaled pool (m, n) and test (m, n_test) features of one (action, U) and the Gram (n, n)."""
         idx, mask = args
-        Zp = XT_pool[idx]
-        w = mask / mask.sum()
-        mu = Zp[:, :nb_max] @ w
-        sd = jnp.sqrt(((Zp[:, :nb_max] - mu[:, None]) ** 2) @ w)
-        sd = jnp.where(sd > 1e-6, sd, 1.0)[:, None]
-        Zp = (Zp - mu[:, None]) / sd
+        Zp, Zt = XT_pool[idx], XT_test[idx]
+        if cfg.scaling == "bootstrap":
+            w = mask / mask.sum()
+            mu = Zp[:, :nb_max] @ w
+            sd = jnp.sqrt(((Zp[:, :nb_max] - mu[:, None]) ** 2) @ w)
+            sd = jnp.where(sd > 1e-6, sd, 1.0)[:, None]
+            Zp, Zt = (Zp - mu[:, None]) / sd, (Zt - mu[:, None]) / sd
         K = jax.lax.dot_general(Zp, Zp, (((0,), (0,)), ((), ())), precision=jax.lax.Precision.HIGH) + 1.0
-        return Zp, (XT_test[idx] - mu[:, None]) / sd, K
+        return Zp, Zt, K
 
     # One pair at a time, not vmapped: XLA CPU ran a batched Gram at ~40% of an unbatched one's speed.
     pairs = (jnp.swapaxes(top, 0, 1).reshape(-1, cfg.n_select),

@@ -316,10 +316,10 @@ def _heading_quat(heading):
     return jnp.stack([jnp.cos(heading / 2), 0.0 * heading, 0.0 * heading, jnp.sin(heading / 2)], -1)
 
 
-def _park(config: PhysicsConfig):
+def _park(config: PhysicsConfig, xp=jnp):
     """(K, 3) where empty slots float: 10 m up, 1 m apart, out of every broad phase."""
     k = config.k_objects
-    return jnp.stack([jnp.zeros(k), jnp.zeros(k), PARK_HEIGHT + jnp.arange(k, dtype=jnp.float32)], -1)
+    return xp.stack([xp.zeros(k), xp.zeros(k), PARK_HEIGHT + xp.arange(k, dtype=xp.float32)], -1)
 
 
 def _template(config: PhysicsConfig) -> Episode:
@@ -390,18 +390,18 @@ def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) ->
             + f"\n</worldbody>\n<actuator>{acts}</actuator>\n</mujoco>\n")
 
 
-def controls(ep: Episode, t: jax.Array, config: PhysicsConfig) -> jax.Array:
-    """(3,) servo targets at time t (s): yaw rate during the turn phase, forward speed after it."""
+def controls(ep: Episode, t: jax.Array, config: PhysicsConfig, xp=jnp) -> jax.Array:
+    """(3, ...) servo targets at time t (s, any shape): yaw rate during the turn phase, forward speed after it."""
     turning = t < config.n_turn * config.timestep
-    return jnp.stack([jnp.where(turning, 0.0, config.speed), 0.0 * t,
-                      jnp.where(turning, ep.turn / (config.n_turn * config.timestep), 0.0)])
+    return xp.stack([xp.where(turning, 0.0, config.speed), 0.0 * t,
+                     xp.where(turning, ep.turn / (config.n_turn * config.timestep), 0.0)])
 
 
-def initial_qpos(ep: Episode, config: PhysicsConfig) -> jax.Array:
+def initial_qpos(ep: Episode, config: PhysicsConfig, xp=jnp) -> jax.Array:
     """(3 + 7K,) start state: the robot's frame faces the final heading, so its hinge starts at -turn."""
-    pos = jnp.where(ep.active[:, None], ep.pos, _park(config))
-    quat = jnp.where(ep.active[:, None], ep.quat, jnp.array([1.0, 0, 0, 0]))
-    return jnp.concatenate([jnp.stack([0.0, 0.0, -ep.turn]), jnp.concatenate([pos, quat], -1).ravel()])
+    pos = xp.where(ep.active[:, None], ep.pos, _park(config, xp))
+    quat = xp.where(ep.active[:, None], ep.quat, xp.array([1.0, 0, 0, 0]))
+    return xp.concatenate([xp.stack([0.0, 0.0, -ep.turn]), xp.concatenate([pos, quat], -1).ravel()])
 
 
 def _too_fast(qvel: jax.Array, config: PhysicsConfig, xp=jnp) -> jax.Array:
@@ -543,28 +543,37 @@ def reference_outcome(ep: Episode, config: PhysicsConfig = PhysicsConfig()) -> O
     mj = mujoco.MjModel.from_xml_string(episode_mjcf(ep, config))
     d = mujoco.MjData(mj)
     e = jax.tree.map(np.asarray, ep)
-    d.qpos[:] = np.asarray(initial_qpos(ep, config))
+    d.qpos[:] = initial_qpos(e, config, np)
     k, n_steps = config.k_objects, config.n_steps
     robot_g = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, "robot")
     obj_g = np.array([mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, f"obj{i}") for i in range(k)])
     obj_b = [mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, f"obj{i}") for i in range(k)]
     z0 = e.pos[:, 2]
-    bad = False
     touch_step = np.full(k, n_steps)
-    ctrls = np.asarray(jax.vmap(lambda t: controls(ep, t, config))(jnp.arange(n_steps) * config.timestep))
+    ctrls = controls(e, np.arange(n_steps) * config.timestep, config, np).T
+    # The state of every step is recorded and checked at the end, in one vectorised pass.
+    qpos_t, qvel_t = np.empty((n_steps, mj.nq)), np.empty((n_steps, mj.nv))
+    z_t = np.empty((n_steps, k))
+    min_dist = np.inf
     for step in range(n_steps):
         d.ctrl[:] = ctrls[step]
         mujoco.mj_step(mj, d)
         if d.ncon:
-            geom, dist = d.contact.geom[:d.ncon], d.contact.dist[:d.ncon]
+            geom, dist = d.contact.geom, d.contact.dist
+            min_dist = min(min_dist, dist.min())
             robot_hit = (geom == robot_g).any(1) & (dist < 1e-3)
-            hit = (robot_hit[:, None] & (geom[:, :, None] == obj_g).any(1)).any(0)
-            touch_step = np.where(hit & (touch_step == n_steps), step, touch_step)
-            bad |= bool(dist.min() < -config.max_penetration)
-        obj = d.xpos[obj_b]
-        bad |= not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
-        bad |= bool(_too_fast(d.qvel, config, np))
-        bad |= bool(np.any(e.active & ((obj[:, 2] > z0 + config.max_rise) | (obj[:, 2] < 0.0))))
+            if robot_hit.any():
+                hit = (geom[robot_hit][:, :, None] == obj_g).any((0, 1))
+                touch_step = np.where(hit & (touch_step == n_steps), step, touch_step)
+        qpos_t[step], qvel_t[step] = d.qpos, d.qvel
+        z_t[step] = d.xpos[obj_b, 2]
+    obj_v = qvel_t[:, 3:].reshape(n_steps, k, 6)
+    lin = max(np.abs(qvel_t[:, :2]).max(), np.linalg.norm(obj_v[..., :3], axis=-1).max(initial=0.0))
+    ang = max(np.abs(qvel_t[:, 2]).max(), np.linalg.norm(obj_v[..., 3:], axis=-1).max(initial=0.0))
+    bad = bool(min_dist < -config.max_penetration)
+    bad |= not (np.all(np.isfinite(qpos_t)) and np.all(np.isfinite(qvel_t)))
+    bad |= bool(lin > config.max_speed or ang > config.max_spin)  # as _too_fast, over all steps
+    bad |= bool(np.any(e.active & ((z_t > z0 + config.max_rise) | (z_t < 0.0))))
     disp, lat = float(d.qpos[0]), float(d.qpos[1])
     xy0 = np.where(e.active[:, None], e.pos[:, :2], 0.0)
     travel = np.where(e.active, np.linalg.norm(d.xpos[obj_b, :2] - xy0, axis=-1), 0.0)
@@ -574,6 +583,49 @@ def reference_outcome(ep: Episode, config: PhysicsConfig = PhysicsConfig()) -> O
                    first_kind=np.int32(_first_kind(e, touch_step, n_steps, np)), flagged=np.bool_(bad),
                    object_travel=travel, robot_pose=_final_pose(e, d.qpos, np), object_pos=free[:, :3].copy(),
                    object_quat=free[:, 3:].copy(), sim_time=np.float64(n_steps * config.timestep))
+
+
+def _reference_job(args) -> Outcome:
+    ep, config = args
+    return reference_outcome(ep, config)
+
+
+class ReferencePool:
+    """`reference_outcome` (C `mj_step`) for batches of episodes, over worker processes: the CPU physics
+    engine of `curiojax.dataset` (on a CPU, C MuJoCo steps these models about 100x faster than MJX does).
+    processes: workers (default os.cpu_count(); 1 runs in this process). A context manager."""
+
+    def __init__(self, config: PhysicsConfig = PhysicsConfig(), processes: int | None = None):
+        import multiprocessing
+        import os
+        self.config = config
+        self.processes = max(1, processes or os.cpu_count() or 1)
+        # spawn, not fork: the parent holds JAX's threads
+        self._pool = multiprocessing.get_context("spawn").Pool(self.processes) if self.processes > 1 else None
+
+    def outcomes(self, eps: Episode) -> Outcome:
+        """eps: numpy arrays with leading axes B (any shape) -> Outcome of numpy arrays with the same axes."""
+        lead = np.shape(eps.turn)
+        n = int(np.prod(lead))
+        flat = jax.tree.map(lambda x: np.asarray(x).reshape((n,) + np.shape(x)[len(lead):]), eps)
+        jobs = [(jax.tree.map(lambda x: x[i], flat), self.config) for i in range(n)]
+        if self._pool is None:
+            res = [_reference_job(j) for j in jobs]
+        else:
+            res = self._pool.map(_reference_job, jobs, chunksize=max(1, n // (4 * self.processes)))
+        return jax.tree.map(lambda *xs: np.stack(xs).reshape(lead + np.shape(xs[0])), *res)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.close()
+            self._pool.join()
+            self._pool = None
+
+    def __enter__(self) -> "ReferencePool":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 # ----------------------------------------------------------------------------------------------

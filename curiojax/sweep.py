@@ -161,7 +161,7 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
         ceiling = _load_part(path, run_hash)
         if ceiling is None:
             t0 = time.perf_counter()
-            ceiling = batch_ceiling(data, actions, gcfg.n_select, learn.neighbours, learn.svm())
+            ceiling = batch_ceiling(data, actions, gcfg.n_select, learn.neighbours, learn.svm(), gcfg.scaling)
             ceiling["seconds"] = np.float64(time.perf_counter() - t0)
             savez_atomic(path, hash=np.str_(run_hash), **ceiling)
             computed.append("ceiling")
@@ -389,11 +389,13 @@ def ceiling_table(ceiling: dict, actions: tuple[int, ...], n: int) -> str:
 # ----------------------------------------------------------------------------------------------
 # The ceiling: the learner's pipeline with every training candidate labelled.
 
-def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm: learner.SVMConfig) -> dict:
+def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm: learner.SVMConfig,
+                  scaling: str = "none") -> dict:
     """The batch linear SVM of each action trained on ALL n training candidates, scored on the test set.
 
     The same pipeline as one cell of the grid with n_bootstrap = n: ReliefF (k neighbours) on the whole
-    pool picks the top-m features, standardised with the pool's mean and std, and the learner's dual
+    pool picks the top-m features, scaled as the grid's `scaling` says (for "bootstrap": with the pool's
+    mean and std, the pool being this cell's bootstrap set), and the learner's dual
     solver (`learner.bootstrap`: LinearSVC's hinge objective with C) is run to convergence
     (max |projected gradient| < svm.tol, at most 100 n coordinate steps; `converged` says which).
     Returns arrays over the actions: accuracy, train_accuracy (float32, fractions), converged (bool);
@@ -401,13 +403,13 @@ def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm
     idx = jnp.asarray(actions)
     n = data.X_train.shape[0]
     svm = dataclasses.replace(svm, bootstrap_steps=max(svm.bootstrap_steps, 100 * n))
-    acc, train, conv = _ceiling(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx], m, k, svm)
+    acc, train, conv = _ceiling(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx], m, k, svm, scaling)
     return dict(accuracy=np.asarray(acc), train_accuracy=np.asarray(train), converged=np.asarray(conv),
                 features=np.int64(m))
 
 
-@functools.partial(jax.jit, static_argnames=("m", "k", "svm"))
-def _ceiling(X, Y, X_test, Y_test, m, k, svm):
+@functools.partial(jax.jit, static_argnames=("m", "k", "svm", "scaling"))
+def _ceiling(X, Y, X_test, Y_test, m, k, svm, scaling):
     """X: (n, d), Y: (A, n), X_test: (n_test, d), Y_test: (A, n_test)."""
     n = X.shape[0]
     # vmapped over y only: the sample-to-sample differences are shared by the actions.
@@ -416,9 +418,10 @@ def _ceiling(X, Y, X_test, Y_test, m, k, svm):
     def one(args):
         top, y, y_test = args
         Z, Zt = X[:, top], X_test[:, top]
-        mu, sd = Z.mean(0), Z.std(0)
-        sd = jnp.where(sd > 1e-6, sd, 1.0)
-        Z, Zt = (Z - mu) / sd, (Zt - mu) / sd
+        if scaling == "bootstrap":
+            mu, sd = Z.mean(0), Z.std(0)
+            sd = jnp.where(sd > 1e-6, sd, 1.0)
+            Z, Zt = (Z - mu) / sd, (Zt - mu) / sd
         state = learner.bootstrap(learner.Gram.of(Z), y, n, svm)
         w, b = learner.primal(state.alpha, y, Z)
         s = 2.0 * y.astype(jnp.float32) - 1.0

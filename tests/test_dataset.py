@@ -1,6 +1,6 @@
 """Datasets: configuration checks and hash, the npz format and its exact feature round trip, flagged poses
-resampled, the cache, determinism, and one end-to-end build with the real MJX labeller checked against
-the physics (and C mj_step). A stand-in labeller (pure JAX, no MJX) keeps the other builds fast; all its
+resampled, the cache, determinism, and one end-to-end build with the real MJX labeller and the same with
+the C engine, checked against the physics and each other. A stand-in labeller (pure JAX, no MJX) keeps the other builds fast; all its
 builds share one compiled step (same perception, physics and batch)."""
 import dataclasses
 import json
@@ -203,31 +203,41 @@ def test_stats_without_first_kind(fake_path):
     assert D.label_stats(ds)["per_kind"] == {"available": False}
 
 
-def test_real_mjx_labels_end_to_end(tmp_path, capsys):
-    """Scans and MJX labels in one jitted step: the labels follow the physics' own rule and agree with C
-    mj_step on the same episodes. A 3 m room: the MJX model's walls stand at +-1.5 m whatever the room."""
-    cfg = D.DataConfig(train_poses=3, test_poses=2, objects=10, room_size=3.0, batch=3, physics=small_physics())
+def test_real_physics_end_to_end_mjx_and_c_engines(tmp_path, capsys):
+    """Scans and MJX labels in one jitted step, and the same poses labelled by C mj_step on the host (the
+    CPU engine): same poses and features, labels that follow the physics' own rule and agree."""
+    cfg = D.DataConfig(train_poses=3, test_poses=2, objects=10, room_size=3.0, batch=3, physics=small_physics(),
+                       engine="mjx")
     path = D.build_dataset(cfg, tmp_path, progress=True)
     assert "data: train batch 1/" in capsys.readouterr().err
     ds = D.load_dataset(path)
     assert ds.labeller == "mjx" and ds.X_train.shape == (3, 35100) and ds.y_train.shape == (A, 3)
+    c_path = D.build_dataset(dataclasses.replace(cfg, engine="c"), tmp_path, progress=False)
+    assert c_path != path
+    dc = D.load_dataset(c_path)
+    assert dc.labeller == "c"
     phys = cfg.physics
-    episodes = jax.jit(jax.vmap(lambda s, p, a: ph.make_episode(s, p, a, phys), in_axes=(None, None, 0)))
-    angles = jnp.deg2rad(jnp.asarray(phys.angles_deg, jnp.float32))
     agree = total = 0
-    for info, y in ((ds.train, ds.y_train), (ds.test, ds.y_test)):
-        # traversable <=> displacement >= success_fraction * expected (kept poses have no flagged action)
-        assert np.array_equal(y, (info.displacement >= phys.success_fraction * phys.expected).astype(np.int32))
-        assert np.all(info.displacement < phys.expected + 0.05)  # never beyond the free drive
-        assert np.all(info.contact == (info.first_kind >= 0)) and np.all(np.isin(info.first_kind, (-1, 0)))  # a box slot only
-        for p in range(len(info.poses)):
-            here = sc.Scene(**{**info.scene.__dict__, "valid": info.present[p]})
-            eps = episodes(here, info.poses[p], angles)
-            for a in range(A):
-                ref = ph.reference_outcome(jax.tree.map(lambda v: v[a], eps), phys)
-                agree += bool(ref.traversable) == bool(y[a, p])
-                total += 1
+    for d in (ds, dc):
+        for info, y in ((d.train, d.y_train), (d.test, d.y_test)):
+            # traversable <=> displacement >= success_fraction * expected (kept poses have no flagged action)
+            assert np.array_equal(y, (info.displacement >= phys.success_fraction * phys.expected).astype(np.int32))
+            assert np.all(info.displacement < phys.expected + 0.05)  # never beyond the free drive
+            assert np.all(info.contact == (info.first_kind >= 0)) and np.all(np.isin(info.first_kind, (-1, 0)))
+    # No pose was flagged by either engine here, so both kept the same draws: the scans are identical.
+    assert np.array_equal(ds.train.draw_index, dc.train.draw_index) and np.array_equal(ds.X_train, dc.X_train)
+    agree = int((ds.y_train == dc.y_train).sum() + (ds.y_test == dc.y_test).sum())
+    total = ds.y_train.size + ds.y_test.size
     assert agree >= 0.9 * total, (agree, total)  # 35 of 35 when written (boxes only: no oblique cylinders)
+    assert 0 < ds.y_train.sum() + ds.y_test.sum() < total  # both labels occur: the agreement is not trivial
     stats = D.label_stats(ds)
     json.dumps(stats)
     assert stats["flagged"]["total"]["draws"] >= 5 and stats["per_kind"]["available"]
+
+
+def test_engine_is_checked_and_resolved():
+    assert D.DataConfig(train_poses=2, test_poses=1).engine == ("c" if jax.default_backend() == "cpu" else "mjx")
+    with pytest.raises(sc.ConfigError, match="engine must be one of auto, mjx, c"):
+        D.DataConfig(engine="gpu")
+    from curiojax import config
+    assert config.ENGINES == D.ENGINES

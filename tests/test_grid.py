@@ -90,3 +90,33 @@ def test_labels_must_be_binary():
     X = np.zeros((10, 3), np.float32)
     with pytest.raises(ConfigError, match="y_train"):
         LearnData.create(X, np.full(10, 2), X, np.zeros(10))
+
+
+@pytest.mark.parametrize("scaling", ["none", "bootstrap"])
+def test_bootstrap_model_matches_linear_svc_under_each_scaling(data, scaling):
+    """tau = 0 keeps the bootstrap model: it must be LinearSVC's on the bootstrap set's selected features,
+    as they are ("none") or standardised with the bootstrap set's statistics. Features are rescaled by
+    up to 30x either way so that the two scalings give different models."""
+    from sklearn.svm import LinearSVC
+    rng = np.random.default_rng(1)
+    scales = (10.0 ** rng.uniform(-1.0, 1.5, data.X_train.shape[1])).astype(np.float32)
+    X, Xt = np.asarray(data.X_train) * scales, np.asarray(data.X_test) * scales
+    d2 = LearnData.create(X, data.y_train, Xt, data.y_test)
+    nb = 40
+    cfg = GridConfig(settings=(Setting("curious", nb, 0.0),), n_orderings=2, n_select=30, report_at=(50,),
+                     curve_every=50, scaling=scaling)
+    key = jax.random.key(3)
+    res = run_grid(d2, cfg, key)
+    for o in range(2):
+        # the grid's ordering o: fold_in(key, o), split, the first half permutes the pool
+        perm = np.asarray(jax.random.permutation(jax.random.split(jax.random.fold_in(key, o))[0], X.shape[0]))
+        for a in range(2):
+            top = np.asarray(res.selected[a, o, 0])
+            Zb, Zt = X[perm[:nb]][:, top], Xt[:, top]
+            if scaling == "bootstrap":
+                mu, sd = Zb.mean(0), Zb.std(0)
+                Zb, Zt = (Zb - mu) / sd, (Zt - mu) / sd
+            ref = LinearSVC(C=1.0, loss="hinge", dual=True, max_iter=100_000, tol=1e-6).fit(
+                Zb, np.asarray(data.y_train)[a, perm[:nb]])
+            ref_acc = float(np.mean(ref.predict(Zt) == np.asarray(data.y_test)[a]))
+            assert abs(float(res.accuracy[a, o, 0, 0]) - ref_acc) <= 0.02, (scaling, o, a, ref_acc)

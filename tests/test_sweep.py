@@ -135,6 +135,7 @@ def test_cells_of_rules_and_defaults():
     ("[learn]\ncheckpoints = [100, 50]\n", "learn.checkpoints"),
     ("[learn]\nactions = [0, true]\n", "learn.actions[1]"),
     ("[data]\ntrain_poses = 1\n", "data.train_poses"),
+    ('[data]\nengine = "gpu"\n', "data.engine"),
     ("[data]\nroom_size = 0.5\n", "data.room_size"),
     ("[learn]\nn_bootstrap = [10, 500]\n", "learn.n_bootstrap[1]"),              # >= the user's 120 samples
     ("[learn]\nactions = [0, 1]\n", "learn.actions[1]"),                          # the user's file has one action
