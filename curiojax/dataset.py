@@ -272,10 +272,12 @@ def _keys(seed: int):
     return dict(zip(SPLITS, jax.random.split(k_rooms))), dict(zip(SPLITS, jax.random.split(k_poses)))
 
 
-def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, n_actions, pool=None) -> dict:
+def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, n_actions, pool=None,
+                batch_seconds: list | None = None) -> dict:
     """Runs batches until `need` unflagged poses exist among the first MAX_DRAW_FACTOR * need draws.
     Returns the split's host arrays (batch rows concatenated, in draw order). pool: the
-    `physics.ReferencePool` that labels the episodes of engine "c"."""
+    `physics.ReferencePool` that labels the episodes of engine "c". batch_seconds: gets the wall time
+    from the split's start to each batch's rows being on the host."""
     b = cfg.batch
     max_draws = MAX_DRAW_FACTOR * need
     kept, rejected = [], []  # per batch: dicts of numpy rows
@@ -318,6 +320,8 @@ def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, 
                          "index": host["draw_index"][take_rej]})
         n_kept += int(take_kept.sum())
         n_rejected += int(take_rej.sum())
+        if batch_seconds is not None:
+            batch_seconds.append(time.perf_counter() - t0)
         if progress:
             batches = len(kept) + math.ceil(max(need - n_kept, 0) / b)
             print(f"data: {name} batch {len(kept)}/{batches}: {n_kept}/{need} poses kept, "
@@ -355,7 +359,7 @@ def _cached(path: Path, digest: str, tag: str) -> bool:
 
 
 def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", progress: bool = True,
-                  labeller=None) -> Path:
+                  labeller=None, timing: dict | None = None) -> Path:
     """Builds the dataset of `cfg` (module docstring) into `cache_dir/<config_hash(cfg)>.npz` and returns
     the path; an existing complete file of the same hash (and labeller) is returned without recomputing.
 
@@ -363,6 +367,8 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
     (scene, pose (3,)) -> object with traversable, flagged, displacement, contact (and optionally
     first_kind) of shape (A,), A = len(cfg.physics.angles_deg), jit/vmap-able. Its qualified name is
     stored, and a cached file of another labeller is rebuilt. progress: one line per batch on stderr.
+    timing: filled (when built) with {"train": [...], "test": [...]}: seconds from each split's start to
+    each of its batches on the host (the first batch includes the step's compilation).
     """
     digest = config_hash(cfg)
     tag = _labeller_tag(labeller, cfg.engine)
@@ -384,8 +390,9 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
         if labeller is None and cfg.engine == "c":
             pool = stack.enter_context(ph.ReferencePool(cfg.physics))
         for name, need in zip(SPLITS, (cfg.train_poses, cfg.test_poses)):
+            seconds = timing.setdefault(name, []) if timing is not None else None
             rows_of[name] = _draw_split(name, step, scenes[name], pose_keys[name], need, cfg, table, progress,
-                                        n_actions, pool)
+                                        n_actions, pool, seconds)
     for name in SPLITS:
         scene, rows = scenes[name], rows_of[name]
         has_kind = "first_kind" in rows

@@ -309,10 +309,16 @@ def make_report(out_dir: str | Path) -> list[Path]:
         md.append("\n## Ceiling: batch linear SVM on all training candidates\n")
         md.append("ReliefF on the whole pool picks the top-m features, and the learner's dual solver is run to "
                   "convergence on every candidate (see `curiojax.sweep.batch_ceiling`).\n")
-        md.append(_md_table(["action", "test accuracy (%)", "train accuracy (%)", "features", "candidates", "converged"],
+        has_major = all("majority" in r for r in ceil)
+        md.append(_md_table(["action", "test accuracy (%)", "train accuracy (%)", "features", "candidates", "converged"]
+                            + (["always the commoner label (%)"] if has_major else []),
                             [[r["action"], f"{100 * float(r['accuracy']):.1f}", f"{100 * float(r['train_accuracy']):.1f}",
-                              r["features"], r["candidates"], "yes" if r["converged"] == "1" else "no"] for r in ceil]))
-        md.append(f"\nMean over actions: {100 * np.mean([float(r['accuracy']) for r in ceil]):.1f}%.\n")
+                              r["features"], r["candidates"], "yes" if r["converged"] == "1" else "no"]
+                             + ([f"{100 * float(r['majority']):.1f}"] if has_major else []) for r in ceil]))
+        md.append(f"\nMean over actions: {100 * np.mean([float(r['accuracy']) for r in ceil]):.1f}%"
+                  + (f"; always answering the training pool's commoner label scores "
+                     f"{100 * np.mean([float(r['majority']) for r in ceil]):.1f}%: the floor a classifier must beat."
+                     if has_major else ".") + "\n")
     stats = _read_json(out / "label_stats.json")
     if stats:
         md.append("\n## Label statistics of the dataset\n")
