@@ -87,7 +87,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jax.sharding import PartitionSpec as P
+
 from curiojax import physics as ph
+from curiojax import shard
 from curiojax.featurize import N_DIST
 from curiojax.grid import LearnData
 from curiojax.io import savez_atomic
@@ -215,12 +218,15 @@ def _count_dtype(pixels: int):
 
 
 @functools.lru_cache(maxsize=8)
-def _batch_step(perception: PerceptionConfig, physics: ph.PhysicsConfig, batch: int, labeller, engine: str = "mjx"):
+def _batch_step(perception: PerceptionConfig, physics: ph.PhysicsConfig, batch: int, labeller, engine: str = "mjx",
+                devices: tuple = ()):
     """The jitted step (scene, pose key, first draw index, hist_table) -> dict of (batch, ...) arrays.
     Cached per (robot/scanner/features, physics, batch, labeller, engine): `perceive` reads the room only
     from the scene pytree, so rooms of other sizes (same slot count) reuse the compiled step. With
     engine "c" (and no labeller) the step gives each pose's episodes ("episodes": `physics.Episode` of
-    (batch, A, ...)) instead of its labels, for the host to step."""
+    (batch, A, ...)) instead of its labels, for the host to step. devices: more than one splits the
+    poses over them (`curiojax.shard`; the batch is padded to a multiple of their number inside the
+    step, the padding dropped: pose i is keyed by i alone, so the rows do not change)."""
     on_host = labeller is None and engine == "c"
     label = ph.make_labeller(physics) if labeller is None else labeller
     angles = jnp.deg2rad(jnp.asarray(physics.angles_deg, jnp.float32))
@@ -242,10 +248,17 @@ def _batch_step(perception: PerceptionConfig, physics: ph.PhysicsConfig, batch: 
             row.update(_label_row(label(here, pose)))
         return row
 
+    rows = jax.vmap(one, in_axes=(None, 0, None))
+    padded = batch
+    if len(devices) > 1:
+        padded = shard.shares(batch, len(devices)) * len(devices)
+        rows = jax.shard_map(rows, mesh=shard.make_mesh(devices), in_specs=(P(), P(shard.AXIS), P()),
+                             out_specs=P(shard.AXIS), check_vma=False)
+
     @jax.jit
     def step(scene: Scene, key: jax.Array, start: jax.Array, table: jax.Array) -> dict:
-        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(start + jnp.arange(batch))
-        return jax.vmap(one, in_axes=(None, 0, None))(scene, keys, table)
+        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(start + jnp.arange(padded))
+        return jax.tree.map(lambda x: x[:batch], rows(scene, keys, table))
 
     return step
 
@@ -259,9 +272,9 @@ def _label_row(out) -> dict:
     return row
 
 
-def _step_for(cfg: DataConfig, labeller):
+def _step_for(cfg: DataConfig, labeller, devices=None):
     generic = dataclasses.replace(cfg.perception, scene=SceneConfig())  # the step does not read it
-    return _batch_step(generic, cfg.physics, cfg.batch, labeller, cfg.engine)
+    return _batch_step(generic, cfg.physics, cfg.batch, labeller, cfg.engine, shard.device_list(devices))
 
 
 _draw_room = jax.jit(random_scene, static_argnums=1)
@@ -294,7 +307,7 @@ def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, 
         if not pending:
             break
         first, out = pending.pop(0)
-        host = jax.device_get({k: v for k, v in out.items() if k != "feats"})
+        host = shard.to_host({k: v for k, v in out.items() if k != "feats"})
         if "episodes" in host:
             host.update(_label_row(pool.outcomes(host.pop("episodes"))))
         if not host["exact"].all():  # a histogram value not k / P: keep the float32 values as they are
@@ -359,7 +372,7 @@ def _cached(path: Path, digest: str, tag: str) -> bool:
 
 
 def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", progress: bool = True,
-                  labeller=None, timing: dict | None = None) -> Path:
+                  labeller=None, timing: dict | None = None, devices=None) -> Path:
     """Builds the dataset of `cfg` (module docstring) into `cache_dir/<config_hash(cfg)>.npz` and returns
     the path; an existing complete file of the same hash (and labeller) is returned without recomputing.
 
@@ -368,7 +381,8 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
     first_kind) of shape (A,), A = len(cfg.physics.angles_deg), jit/vmap-able. Its qualified name is
     stored, and a cached file of another labeller is rebuilt. progress: one line per batch on stderr.
     timing: filled (when built) with {"train": [...], "test": [...]}: seconds from each split's start to
-    each of its batches on the host (the first batch includes the step's compilation).
+    each of its batches on the host (the first batch includes the step's compilation). devices: the
+    poses of each batch are split over these (default every visible device; `curiojax.shard`).
     """
     digest = config_hash(cfg)
     tag = _labeller_tag(labeller, cfg.engine)
@@ -378,7 +392,7 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
             print(f"data: reusing {path}", file=sys.stderr, flush=True)
         return path
     n_actions = len(cfg.physics.angles_deg)
-    step = _step_for(cfg, labeller)
+    step = _step_for(cfg, labeller, devices)
     table = histogram_table(cfg.perception)
     room_keys, pose_keys = _keys(cfg.seed)
     arrays = {}

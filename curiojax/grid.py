@@ -28,7 +28,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from curiojax import learner, relief
+from jax.sharding import PartitionSpec as P
+
+from curiojax import learner, relief, shard
 from curiojax.scene import _check
 
 
@@ -176,13 +178,19 @@ def memory_budget() -> int:
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 4
 
 
-def run_grid(data: LearnData, cfg: GridConfig, key: jax.Array) -> GridResult:
-    """All cells of the sweep; deterministic for a key (an ordering's results do not depend on chunking)."""
+def run_grid(data: LearnData, cfg: GridConfig, key: jax.Array, devices=None) -> GridResult:
+    """All cells of the sweep; deterministic for a key (an ordering's results do not depend on chunking).
+
+    devices: the orderings are split over these (default: every visible device, `curiojax.shard`);
+    with one device the grid runs unsharded. The result does not depend on the number of devices."""
     cfg.validate(data)
+    devices = shard.device_list(devices)
     if cfg.orderings_per_chunk is None:
         fit = max(1, memory_budget() // bytes_per_ordering(data, cfg))
-        cfg = dataclasses.replace(cfg, orderings_per_chunk=min(cfg.n_orderings, fit))
-    return _run_grid(data, cfg, key)
+        cfg = dataclasses.replace(cfg, orderings_per_chunk=min(shard.shares(cfg.n_orderings, len(devices)), fit))
+    if len(devices) == 1:
+        return _run_grid(data, cfg, key)
+    return shard.to_host(_run_grid_sharded(data, cfg, key, shard.make_mesh(devices)))
 
 
 def distinct_cells(settings: tuple[Setting, ...]) -> tuple[tuple[int, ...], tuple[int, ...]]:
@@ -211,6 +219,27 @@ def _run_grid(data: LearnData, cfg: GridConfig, key: jax.Array) -> GridResult:
     XT_test = data.X_test.T  # (d, n_test): a feature subset is then whole rows, copied, not single elements
     out = jax.lax.map(jax.vmap(lambda k: _one_ordering(data, XT_test, cfg, k)), keys)
     # (chunks, chunk, A, ...) -> (A, O, ...)
+    return jax.tree.map(lambda x: jnp.moveaxis(x.reshape((-1,) + x.shape[2:])[:cfg.n_orderings], 0, 1), out)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "mesh"))
+def _run_grid_sharded(data: LearnData, cfg: GridConfig, key: jax.Array, mesh) -> GridResult:
+    """`_run_grid` with the orderings split over the mesh: each device maps its chunks of orderings."""
+    chunk = cfg.orderings_per_chunk
+    per_device = shard.shares(cfg.n_orderings, mesh.size, chunk)
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(mesh.size * per_device))
+    typed = jnp.issubdtype(keys.dtype, jax.dtypes.prng_key)
+    impl = jax.random.key_impl(keys) if typed else None
+    raw = jax.random.key_data(keys) if typed else keys   # shard_map takes plain arrays
+
+    def local(data, raw):
+        k = jax.random.wrap_key_data(raw, impl=impl) if typed else raw
+        k = k.reshape((per_device // chunk, chunk) + k.shape[1:])
+        XT_test = data.X_test.T
+        return jax.lax.map(jax.vmap(lambda k: _one_ordering(data, XT_test, cfg, k)), k)
+
+    out = jax.shard_map(local, mesh=mesh, in_specs=(P(), P(shard.AXIS)), out_specs=P(shard.AXIS),
+                        check_vma=False)(data, raw)
     return jax.tree.map(lambda x: jnp.moveaxis(x.reshape((-1,) + x.shape[2:])[:cfg.n_orderings], 0, 1), out)
 
 
