@@ -59,6 +59,7 @@ def main() -> int:
     ap.add_argument("dataset")
     ap.add_argument("--orderings", type=int, default=4)
     ap.add_argument("--out", default="results/bench/scaling-study-cpu.json")
+    ap.add_argument("--no-sklearn", action="store_true", help="leave out the scikit-learn reference")
     args = ap.parse_args()
     ds = load_dataset(args.dataset)
     data = ds.learn_data()
@@ -77,6 +78,7 @@ def main() -> int:
         t0 = time.perf_counter()
         res = jax.block_until_ready(grid.run_grid(data, cfg, jax.random.key(0)))
         acc = np.asarray(res.accuracy)                     # (A, O, S, Q)
+        reached = np.asarray(res.reached)
         q = [cfg.checkpoints.index(c) for c in report_at]
         cells = []
         for si, s in enumerate(SETTINGS):
@@ -84,13 +86,17 @@ def main() -> int:
                           "median_accuracy": {str(c): round(float(np.median(acc[:, :, si, qi])), 4)
                                               for c, qi in zip(report_at, q)},
                           "mean_accuracy": {str(c): round(float(acc[:, :, si, qi].mean()), 4)
-                                            for c, qi in zip(report_at, q)}})
+                                            for c, qi in zip(report_at, q)},
+                          "reached": {str(c): round(float(reached[:, :, si, qi].mean()), 3)
+                                      for c, qi in zip(report_at, q)},
+                          "interactions_mean": round(float(np.asarray(res.interactions)[:, :, si].mean()), 1)})
         result["grid"][scaling] = {"seconds": round(time.perf_counter() - t0, 2), "cells": cells}
         print(scaling, json.dumps(cells), file=sys.stderr, flush=True)
         write_text_atomic(args.out, json.dumps(result, indent=1))
-    result["sklearn_linearsvc_all_features"] = sklearn_reference(ds, args.orderings, (10, 25, 50, 100), 0)
-    write_text_atomic(args.out, json.dumps(result, indent=1))
-    print(json.dumps(result["sklearn_linearsvc_all_features"]), file=sys.stderr)
+    if not args.no_sklearn:
+        result["sklearn_linearsvc_all_features"] = sklearn_reference(ds, args.orderings, (10, 25, 50, 100), 0)
+        write_text_atomic(args.out, json.dumps(result, indent=1))
+        print(json.dumps(result["sklearn_linearsvc_all_features"]), file=sys.stderr)
     print(f"wrote {args.out}")
     return 0
 

@@ -8,7 +8,7 @@ import sys
 
 from curiojax.scene import ConfigError
 
-BENCHMARKS = ("scan", "learn", "physics")
+BENCHMARKS = ("scan", "learn", "physics", "scale")
 
 
 def _scan(args: argparse.Namespace) -> int:
@@ -73,6 +73,12 @@ def _report(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="curiojax", description=__doc__)
+    parser.add_argument("--distributed", action="store_true",
+                        help="multi-host: call jax.distributed.initialize() first, with the three options below "
+                             "or, left out, what SLURM / Open MPI / TPU give it (see curiojax/shard.py)")
+    parser.add_argument("--coordinator", help="with --distributed: HOST:PORT of process 0")
+    parser.add_argument("--num-processes", type=int, help="with --distributed: processes in all")
+    parser.add_argument("--process-id", type=int, help="with --distributed: this process's index")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("scan", help="draw a room and its range scan, or save a raw scan of a JSON scene")
@@ -149,6 +155,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.distributed:
+        from curiojax import shard
+        given = dict(coordinator_address=args.coordinator, num_processes=args.num_processes,
+                     process_id=args.process_id)
+        shard.initialize_distributed(**{k: v for k, v in given.items() if v is not None})
     try:
         return int(args.func(args) or 0)
     except ConfigError as e:

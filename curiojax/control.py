@@ -39,8 +39,8 @@ metrics.json and the comparison (`compare`).
 
 `Classifiers` are trained by `train_classifiers` as in the paper and `grid.py` (a random ordering of the
 training pool; ReliefF on its first n_bootstrap samples picks the top-m features per action; scaled as
-`grid.GridConfig.scaling` says (default "none"; "bootstrap": the bootstrap set's mean and std, a std
-below 1e-6 counts as 1); the online SVM with the curiosity band
+`grid.GridConfig.scaling` says ("none", "bootstrap": the bootstrap set's mean and std, "pool": the
+whole pool's; a std below 1e-6 counts as 1); the online SVM with the curiosity band
 over the rest of the ordering, `learner.fit_online`; weights `learner.primal`), and saved as a pickle-free
 npz (`save_classifiers` / `load_classifiers`).
 """
@@ -139,9 +139,9 @@ def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float
     for a in range(y.shape[0]):
         top = np.asarray(_relief_top(jnp.asarray(Xp[:n_bootstrap]), jnp.asarray(yp[a, :n_bootstrap]), relief_k, m))
         Z = Xp[:, top]
-        if scaling == "bootstrap":
-            mu = Z[:n_bootstrap].mean(0)
-            sd = Z[:n_bootstrap].std(0)
+        if scaling != "none":
+            ref = Z[:n_bootstrap] if scaling == "bootstrap" else Z  # "pool": every candidate's scan
+            mu, sd = ref.mean(0), ref.std(0)
             sd = np.where(sd > 1e-6, sd, 1.0).astype(np.float32)  # as grid.py: a constant feature is centred only
         else:
             mu, sd = np.zeros(m, np.float32), np.ones(m, np.float32)

@@ -585,6 +585,12 @@ def reference_outcome(ep: Episode, config: PhysicsConfig = PhysicsConfig()) -> O
                    object_quat=free[:, 3:].copy(), sim_time=np.float64(n_steps * config.timestep))
 
 
+def cpu_worker() -> None:
+    """Pool initializer: keep a worker's JAX on the CPU. On a GPU machine every spawned worker would
+    otherwise claim most of the GPU's memory (JAX preallocates) and the second one runs out of it."""
+    jax.config.update("jax_platforms", "cpu")
+
+
 def _reference_job(args) -> Outcome:
     ep, config = args
     return reference_outcome(ep, config)
@@ -592,8 +598,8 @@ def _reference_job(args) -> Outcome:
 
 class ReferencePool:
     """`reference_outcome` (C `mj_step`) for batches of episodes, over worker processes: the CPU physics
-    engine of `curiojax.dataset` (on a CPU, C MuJoCo steps these models about 100x faster than MJX does).
-    processes: workers (default os.cpu_count(); 1 runs in this process). A context manager."""
+    engine of `curiojax.dataset` (on a 2-core CPU ~30x faster than MJX: `curiojax bench physics`,
+    "c_engine"). processes: workers (default os.cpu_count(); 1 runs in this process). A context manager."""
 
     def __init__(self, config: PhysicsConfig = PhysicsConfig(), processes: int | None = None):
         import multiprocessing
@@ -601,7 +607,8 @@ class ReferencePool:
         self.config = config
         self.processes = max(1, processes or os.cpu_count() or 1)
         # spawn, not fork: the parent holds JAX's threads
-        self._pool = multiprocessing.get_context("spawn").Pool(self.processes) if self.processes > 1 else None
+        self._pool = (multiprocessing.get_context("spawn").Pool(self.processes, initializer=cpu_worker)
+                      if self.processes > 1 else None)
 
     def outcomes(self, eps: Episode) -> Outcome:
         """eps: numpy arrays with leading axes B (any shape) -> Outcome of numpy arrays with the same axes."""

@@ -7,17 +7,18 @@ own randomness by its index (`fold_in`), so the results do not depend on how man
 (tests/test_shard.py checks it on 4 CPU devices: the same tables, byte for byte). With one device the
 callers skip `shard_map` altogether and run exactly as before.
 
-Multi-host (several machines, one process each): call `initialize_distributed()` in every process before
-any other JAX call (the CLI: `curiojax --distributed run ...`). It calls `jax.distributed.initialize()`,
-which reads the coordinator from the environment or from its arguments:
+Multi-host (several machines, one process each): every process calls `initialize_distributed()` before
+any other JAX call; the CLI does it with `curiojax --distributed ...`, passing `jax.distributed.initialize`
+the coordinator, the process count and the process id, or, left out, letting it find them (SLURM,
+Open MPI, Cloud TPU):
 
-    JAX_COORDINATOR_ADDRESS=host0:1234 JAX_NUM_PROCESSES=2 JAX_PROCESS_ID=0 curiojax --distributed run paper.toml
-    JAX_COORDINATOR_ADDRESS=host0:1234 JAX_NUM_PROCESSES=2 JAX_PROCESS_ID=1 curiojax --distributed run paper.toml
+    curiojax --distributed --coordinator host0:1234 --num-processes 2 --process-id 0 run sweeps/dense.toml
+    curiojax --distributed --coordinator host0:1234 --num-processes 2 --process-id 1 run sweeps/dense.toml
+    srun -N 2 curiojax --distributed run sweeps/dense.toml          # SLURM: found by itself
 
-(on SLURM or Open MPI clusters `jax.distributed.initialize()` finds them by itself). `jax.devices()` then
-lists the devices of every host, the mesh spans them all, and `to_host` gathers the sharded results
-onto every process. Each process must run the same command on the same inputs. Only the single-host
-path has been run (1 GPU, and 4 CPU devices in the tests); the multi-host one is untested.
+`jax.devices()` then lists the devices of every host, the mesh spans them all, and `to_host` gathers the
+sharded results onto every process. Each process must run the same command on the same inputs. Only the
+single-host path has been run (one GPU, and 4 CPU devices in the tests); the multi-host one is untested.
 """
 from __future__ import annotations
 

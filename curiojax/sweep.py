@@ -394,8 +394,8 @@ def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm
     """The batch linear SVM of each action trained on ALL n training candidates, scored on the test set.
 
     The same pipeline as one cell of the grid with n_bootstrap = n: ReliefF (k neighbours) on the whole
-    pool picks the top-m features, scaled as the grid's `scaling` says (for "bootstrap": with the pool's
-    mean and std, the pool being this cell's bootstrap set), and the learner's dual
+    pool picks the top-m features, scaled as the grid's `scaling` says ("bootstrap" and "pool": with the
+    pool's mean and std, the pool being this cell's bootstrap set), and the learner's dual
     solver (`learner.bootstrap`: LinearSVC's hinge objective with C) is run to convergence
     (max |projected gradient| < svm.tol, at most 100 n coordinate steps; `converged` says which).
     Returns arrays over the actions: accuracy, train_accuracy (float32, fractions), converged (bool),
@@ -422,7 +422,7 @@ def _ceiling(X, Y, X_test, Y_test, m, k, svm, scaling):
     def one(args):
         top, y, y_test = args
         Z, Zt = X[:, top], X_test[:, top]
-        if scaling == "bootstrap":
+        if scaling != "none":  # the ceiling's bootstrap set is the pool: "bootstrap" and "pool" agree here
             mu, sd = Z.mean(0), Z.std(0)
             sd = jnp.where(sd > 1e-6, sd, 1.0)
             Z, Zt = (Z - mu) / sd, (Zt - mu) / sd

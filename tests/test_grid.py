@@ -92,11 +92,11 @@ def test_labels_must_be_binary():
         LearnData.create(X, np.full(10, 2), X, np.zeros(10))
 
 
-@pytest.mark.parametrize("scaling", ["none", "bootstrap"])
+@pytest.mark.parametrize("scaling", ["none", "bootstrap", "pool"])
 def test_bootstrap_model_matches_linear_svc_under_each_scaling(data, scaling):
     """tau = 0 keeps the bootstrap model: it must be LinearSVC's on the bootstrap set's selected features,
-    as they are ("none") or standardised with the bootstrap set's statistics. Features are rescaled by
-    up to 30x either way so that the two scalings give different models."""
+    as they are ("none") or standardised with the bootstrap set's or the whole pool's statistics.
+    Features are rescaled by up to 30x so that the scalings give different models."""
     from sklearn.svm import LinearSVC
     rng = np.random.default_rng(1)
     scales = (10.0 ** rng.uniform(-1.0, 1.5, data.X_train.shape[1])).astype(np.float32)
@@ -113,8 +113,9 @@ def test_bootstrap_model_matches_linear_svc_under_each_scaling(data, scaling):
         for a in range(2):
             top = np.asarray(res.selected[a, o, 0])
             Zb, Zt = X[perm[:nb]][:, top], Xt[:, top]
-            if scaling == "bootstrap":
-                mu, sd = Zb.mean(0), Zb.std(0)
+            if scaling != "none":
+                ref = Zb if scaling == "bootstrap" else X[:, top]   # "pool": every candidate, unlabelled
+                mu, sd = ref.mean(0), ref.std(0)
                 Zb, Zt = (Zb - mu) / sd, (Zt - mu) / sd
             ref = LinearSVC(C=1.0, loss="hinge", dual=True, max_iter=100_000, tol=1e-6).fit(
                 Zb, np.asarray(data.y_train)[a, perm[:nb]])

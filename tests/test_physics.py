@@ -108,17 +108,16 @@ def test_k_nearest_objects_give_the_labels_of_all_objects():
     keys = jax.random.split(jax.random.PRNGKey(3), 3)
     scenes = jax.vmap(sc.random_scene)(keys)
     poses, scenes = jax.vmap(sc.place_robot)(jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), scenes)
-    agree = total = 0
-    for r in range(len(keys)):
-        scene, pose = jax.tree.map(lambda a: a[r], scenes), poses[r]
-        for angle in (0.0, 20.0, -40.0, 60.0):
-            a = jnp.float32(math.radians(angle))
-            near = ph.reference_outcome(ph.make_episode(scene, pose, a, cfg), cfg)
-            all_cfg = ph.PhysicsConfig(slots=ph.slots_for_every_object(scene))
-            full = ph.reference_outcome(ph.make_episode(scene, pose, a, all_cfg), all_cfg)
-            agree += bool(near.traversable) == bool(full.traversable)
-            total += 1
-    assert agree / total >= 0.99, (agree, total)
+    import multiprocessing
+    import os
+    from curiojax.benchmarks.physics import _c_pair  # (slots label, flagged, all-objects label, flagged)
+    jobs = [(jax.tree.map(lambda x: np.asarray(x[r]), scenes), np.asarray(poses[r]), np.float32(math.radians(angle)),
+             cfg) for r in range(len(keys)) for angle in (0.0, 20.0, -40.0, 60.0)]
+    with multiprocessing.get_context("spawn").Pool(os.cpu_count(), initializer=ph.cpu_worker) as pool:
+        res = np.array(pool.map(_c_pair, jobs, chunksize=1))
+    assert not res[:, 1].any() and not res[:, 3].any()
+    agree = int((res[:, 0] == res[:, 2]).sum())
+    assert agree / len(jobs) >= 0.99, (agree, len(jobs))
 
 
 def test_config_errors():

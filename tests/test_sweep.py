@@ -12,6 +12,7 @@ import pytest
 
 from curiojax import cli, config, report, sweep
 from curiojax.grid import LearnData, Setting
+from curiojax.benchmarks import scale
 from curiojax.scene import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -110,6 +111,9 @@ def test_sweep_files_parse_to_the_paper_cells():
     quick = config.load(ROOT / "sweeps/quick.toml")
     assert quick.learn.settings == paper.learn.settings       # the same protocol, smaller
     assert max(s.n_bootstrap for s in quick.learn.settings) < quick.data_kwargs["train_poses"]
+    dense = config.load(ROOT / "sweeps/dense.toml")
+    assert dense.data_kwargs == paper.data_kwargs and dense.learn.orderings == 100
+    assert len(dense.learn.settings) == 200 and dense.learn.settings == scale.DENSE.settings  # bench scale's grid
 
 
 def test_cells_of_rules_and_defaults():

@@ -84,7 +84,7 @@ def agreement(n: int, config: ph.PhysicsConfig, out: ph.Outcome, scenes, poses) 
     angles = np.deg2rad(np.asarray(config.angles_deg, np.float32))
     jobs = [(jax.tree.map(lambda x: np.asarray(x[i // a]), scenes), np.asarray(poses[i // a]), angles[i % a], config)
             for i in range(n)]
-    with multiprocessing.get_context("spawn").Pool(os.cpu_count()) as pool:
+    with multiprocessing.get_context("spawn").Pool(os.cpu_count(), initializer=ph.cpu_worker) as pool:
         res = np.array(pool.map(_c_pair, jobs))
     o = jax.tree.map(lambda x: np.asarray(x)[:n], out)
     ok = ~o.flagged & ~res[:, 1]
@@ -129,6 +129,21 @@ def main(args) -> int:
         write_text_atomic(path, json.dumps(result, indent=1))  # a run cut short keeps its rows
         if sec > 120:  # the next batch would run past the device's 10-minute command limit
             break
+    if not on_gpu:
+        # The CPU engine of the datasets: C mj_step over the host's cores, the same episodes.
+        b = batches[-1]
+        eps = jax.tree.map(np.asarray, room_episodes(*random_rooms(b, config), b, config))
+        with ph.ReferencePool(config) as pool:
+            pool.outcomes(jax.tree.map(lambda x: x[:pool.processes], eps))  # workers started and warm
+            t0 = time.perf_counter()
+            pool.outcomes(eps)
+            sec = time.perf_counter() - t0
+        result["c_engine"] = {"batch": b, "processes": pool.processes, "seconds_per_batch": sec,
+                              "episodes_per_s": b / sec, "env_steps_per_s": b * config.n_steps / sec,
+                              "ratio_to_mjx_same_batch": (b / sec) / result["rows"][-1]["episodes_per_s"]
+                              if "episodes_per_s" in result["rows"][-1] else None}
+        print(json.dumps(result["c_engine"]), flush=True)
+        write_text_atomic(path, json.dumps(result, indent=1))
     if stats is not None:
         stats_out, (scenes, poses) = stats
         result["labels"] = label_stats(stats_out, config)
