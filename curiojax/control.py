@@ -187,7 +187,7 @@ def load_classifiers(directory: str | Path) -> tuple[Classifiers, dict]:
         f = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as e:
         raise ConfigError(f"--classifiers: {path} could not be read as npz ({e.__class__.__name__}); "
-                          f"write one with `curiojax wander --out DIR` (DIR/classifiers)") from None
+                          f"write one with `curiojax wander --out DIR` (then pass DIR/classifiers/curious)") from None
     with f:
         missing = [k for k in ("format", "index", "mean", "std", "w", "b") if k not in f.files]
         _check(not missing, f"--classifiers {path}", "a file of save_classifiers", f"missing {missing}")
