@@ -60,6 +60,8 @@ def main() -> int:
     ap.add_argument("--orderings", type=int, default=4)
     ap.add_argument("--out", default="results/bench/scaling-study-cpu.json")
     ap.add_argument("--no-sklearn", action="store_true", help="leave out the scikit-learn reference")
+    ap.add_argument("--scalings", nargs="+", default=list(grid.SCALINGS), choices=grid.SCALINGS,
+                    help="scalings to run (default all); results of others already in --out are kept")
     args = ap.parse_args()
     ds = load_dataset(args.dataset)
     data = ds.learn_data()
@@ -70,9 +72,17 @@ def main() -> int:
               "train_traversable_rate": ds.y_train.mean(1).round(4).tolist(),
               "test_majority_rate": majority.round(4).tolist(), "test_majority_mean": round(float(majority.mean()), 4),
               "orderings": args.orderings, "grid": {}}
+    try:  # keep what an earlier run of other scalings measured on the same dataset
+        old = json.loads(open(args.out).read())
+        if old.get("config_hash") == ds.config_hash and old.get("orderings") == args.orderings:
+            result["grid"] = old.get("grid", {})
+            if "sklearn_linearsvc_all_features" in old:
+                result["sklearn_linearsvc_all_features"] = old["sklearn_linearsvc_all_features"]
+    except (OSError, ValueError):
+        pass
     n = ds.X_train.shape[0]
     report_at = tuple(c for c in (25, 100, 250, 400) if c < n)
-    for scaling in grid.SCALINGS:
+    for scaling in args.scalings:
         cfg = grid.GridConfig(settings=SETTINGS, n_orderings=args.orderings, report_at=report_at,
                               curve_every=max(report_at), scaling=scaling)
         t0 = time.perf_counter()

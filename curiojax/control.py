@@ -139,7 +139,9 @@ def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float
     for a in range(y.shape[0]):
         top = np.asarray(_relief_top(jnp.asarray(Xp[:n_bootstrap]), jnp.asarray(yp[a, :n_bootstrap]), relief_k, m))
         Z = Xp[:, top]
-        if scaling != "none":
+        if scaling == "minmax":
+            mu, sd = Z.min(0), Z.max(0) - Z.min(0)
+        elif scaling != "none":
             ref = Z[:n_bootstrap] if scaling == "bootstrap" else Z  # "pool": every candidate's scan
             mu, sd = ref.mean(0), ref.std(0)
             sd = np.where(sd > 1e-6, sd, 1.0).astype(np.float32)  # as grid.py: a constant feature is centred only

@@ -8,7 +8,7 @@ the order of `PhysicsConfig.angles_deg`, applied to the room as cleared at that 
 batch of `batch` poses does all of it on the device: poses -> scans -> features -> labels, `jax.vmap` over
 the batch; each room is drawn on the device once (`scene.random_scene`) and passed to every batch. On a
 CPU (`DataConfig.engine` "c", the default there) the step stops at the episodes and MuJoCo's C `mj_step`
-labels them on the host's cores while the next batch is scanned: same model, same checks, ~30x the
+labels them on the host's cores while the next batch is scanned: same model, same checks, ~50x the
 speed of MJX on a CPU (MJX and C agree on the labels: tests/test_physics.py).
 
 Randomness: key = PRNGKey(seed); split(key) -> (rooms, poses); split(rooms) -> (train room, test room);
@@ -119,7 +119,7 @@ class DataConfig:
     batch: poses per jitted step (memory/speed; it is in the hash, as XLA may round differently at another
     batch size). engine: who steps the physics: "mjx" (inside the jitted step, on the device), "c"
     (MuJoCo's C `mj_step` on the host's cores, `physics.ReferencePool`, the same model; on a CPU it is
-    ~30x faster than MJX) or "auto" (resolved at construction: "c" when JAX's default backend is the
+    ~50x faster than MJX) or "auto" (resolved at construction: "c" when JAX's default backend is the
     CPU, else "mjx"); the resolved engine is in the hash. physics: the labels (`physics.PhysicsConfig`).
     perception: robot, scanner and features (`perception.PerceptionConfig`); its scene is the room
     statistics, with n_objects = objects and room_size = room_size.

@@ -80,7 +80,7 @@ class Setting:
 # Fig. 5: n_bootstrap at tau = 0.5; Fig. 6: tau at n_bootstrap = 50 (its tau = 0.5 run repeats one of Fig. 5's).
 PAPER_SETTINGS = (tuple(Setting("curious", nb, 0.5) for nb in (10, 25, 50, 100))
                   + tuple(Setting("curious", 50, t) for t in (0.05, 0.1, 0.5, 1.0, math.inf)))
-SCALINGS = ("none", "bootstrap", "pool")
+SCALINGS = ("none", "bootstrap", "pool", "minmax")
 BEYOND_SETTINGS = (Setting("random", 50, math.inf), Setting("lasvm", 50, math.inf))
 
 
@@ -93,8 +93,8 @@ class GridConfig:
     scaling: what the SVM sees of the selected features: "none", the features as they are (metres and
     histogram fractions); "bootstrap", each standardised with the bootstrap set's mean and std; "pool",
     each standardised with the mean and std of the whole candidate pool (its scans, not its labels: the
-    candidates are there before the robot acts). A std below 1e-6 counts as 1. The measured choice:
-    README, "scaling"."""
+    candidates are there before the robot acts); "minmax", the pool's range of each mapped onto [0, 1]
+    (LIBSVM's svm-scale). A std (range) below 1e-6 counts as 1. The measured choice: README, "scaling"."""
 
     settings: tuple[Setting, ...] = PAPER_SETTINGS
     n_orderings: int = 10
@@ -282,8 +282,10 @@ def _one_ordering(data: LearnData, XT_test: jax.Array, cfg: GridConfig, key: jax
                 w = mask / mask.sum()
                 mu = Zp[:, :nb_max] @ w
                 sd = jnp.sqrt(((Zp[:, :nb_max] - mu[:, None]) ** 2) @ w)
-            else:
+            elif cfg.scaling == "pool":
                 mu, sd = Zp.mean(1), Zp.std(1)
+            else:  # "minmax": the pool's range onto [0, 1]
+                mu, sd = Zp.min(1), Zp.max(1) - Zp.min(1)
             sd = jnp.where(sd > 1e-6, sd, 1.0)[:, None]
             Zp, Zt = (Zp - mu[:, None]) / sd, (Zt - mu[:, None]) / sd
         K = jax.lax.dot_general(Zp, Zp, (((0,), (0,)), ((), ())), precision=jax.lax.Precision.HIGH) + 1.0

@@ -598,7 +598,7 @@ def _reference_job(args) -> Outcome:
 
 class ReferencePool:
     """`reference_outcome` (C `mj_step`) for batches of episodes, over worker processes: the CPU physics
-    engine of `curiojax.dataset` (on a 2-core CPU ~30x faster than MJX: `curiojax bench physics`,
+    engine of `curiojax.dataset` (on a 2-core CPU ~50x faster than MJX: `curiojax bench physics`,
     "c_engine"). processes: workers (default os.cpu_count(); 1 runs in this process). A context manager."""
 
     def __init__(self, config: PhysicsConfig = PhysicsConfig(), processes: int | None = None):

@@ -422,7 +422,9 @@ def _ceiling(X, Y, X_test, Y_test, m, k, svm, scaling):
     def one(args):
         top, y, y_test = args
         Z, Zt = X[:, top], X_test[:, top]
-        if scaling != "none":  # the ceiling's bootstrap set is the pool: "bootstrap" and "pool" agree here
+        if scaling == "minmax":
+            mu, sd = Z.min(0), Z.max(0) - Z.min(0)
+        elif scaling != "none":  # the ceiling's bootstrap set is the pool: "bootstrap" and "pool" agree here
             mu, sd = Z.mean(0), Z.std(0)
             sd = jnp.where(sd > 1e-6, sd, 1.0)
             Z, Zt = (Z - mu) / sd, (Zt - mu) / sd
