@@ -16,6 +16,10 @@ there); an accelerator still batches each over the orderings of a chunk.
 Memory: per ordering and action, each distinct n_bootstrap holds the pool's selected features (m, n),
 the test set's (m, n_test) and the kernel (n, n), float32; `orderings_per_chunk` orderings are run at
 a time (default: as many as fit `memory_budget()`), the chunks one after the other inside the `jit`.
+
+Devices: with several, the orderings are split into equal shares (padded) with `jax.shard_map`, one
+share per device, each mapping its own chunks (`curiojax.shard`); an ordering's results do not depend
+on the share it fell in.
 """
 from __future__ import annotations
 
