@@ -86,7 +86,6 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from jax.sharding import PartitionSpec as P
 
 from curiojax import physics as ph
@@ -228,7 +227,7 @@ def _batch_step(perception: PerceptionConfig, physics: ph.PhysicsConfig, batch: 
     poses over them (`curiojax.shard`; the batch is padded to a multiple of their number inside the
     step, the padding dropped: pose i is keyed by i alone, so the rows do not change)."""
     on_host = labeller is None and engine == "c"
-    label = ph.make_labeller(physics) if labeller is None else labeller
+    label = None if on_host else (ph.make_labeller(physics) if labeller is None else labeller)
     angles = jnp.deg2rad(jnp.asarray(physics.angles_deg, jnp.float32))
     pixels = _pixels(perception)
     channels = perception.features.channels

@@ -31,7 +31,6 @@ import os
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from jax.sharding import PartitionSpec as P
 
 from curiojax import learner, relief, shard
