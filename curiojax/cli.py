@@ -107,6 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", default="results/bench", help="folder for the JSON result")
     p.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     p.add_argument("--tag", default=None, help="suffix of the JSON file name (default: the device kind)")
+    p.add_argument("--batches", type=int, nargs="+", default=None,
+                   help="physics: the batch sizes to time (default 256 4096 16384 on a GPU, 64 on a CPU)")
     p.set_defaults(func=_bench)
 
     p = sub.add_parser("run", help="a sweep file end to end: data, sweep, report (see README: Sweep files)")

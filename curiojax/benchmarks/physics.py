@@ -100,6 +100,7 @@ def main(args) -> int:
     info = device_info()
     on_gpu = info["platform"] == "gpu"
     batches = [16] if args.quick else ([256, 4096, 16384] if on_gpu else [64])
+    batches = list(getattr(args, "batches", None) or batches)
     simulate = ph.make_simulator(config)
     fn = jax.jit(jax.vmap(simulate))
     result = {"benchmark": "physics", "device": info, "config": {"slots": list(config.slots), "max_geom_pairs": config.max_geom_pairs,
@@ -148,7 +149,8 @@ def main(args) -> int:
         stats_out, (scenes, poses) = stats
         result["labels"] = label_stats(stats_out, config)
         print(json.dumps(result["labels"]))
-        result["agreement"] = agreement(16 if args.quick else (448 if on_gpu else 84), config, stats_out, scenes, poses)
+        n_agree = 16 if args.quick else (448 if on_gpu else 84)
+        result["agreement"] = agreement(min(n_agree, batches[-1]), config, stats_out, scenes, poses)
         print(json.dumps(result["agreement"]))
     write_text_atomic(path, json.dumps(result, indent=1))  # the rows are kept if the breakdown fails
     # where the time goes: the collision stage alone against a whole step
