@@ -72,7 +72,7 @@ class LearnConfig:
     and LASVM draws. reprocess: greedy steps after each interaction. lasvm_candidates: candidates per
     LASVM pick. ceiling: also train the batch SVM on all candidates. part_actions: actions per part of
     the results folder (the unit of resume), None = "auto" (see `curiojax.sweep.part_size`). scaling:
-    the features the SVM sees (`grid.GridConfig.scaling`: "none", "bootstrap", "pool" or "minmax")."""
+    the features the SVM sees (`grid.GridConfig.scaling`: "none", "bootstrap", "pool", "minmax" or "center")."""
 
     actions: tuple[int, ...] | None = None
     orderings: int = 10

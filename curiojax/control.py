@@ -141,6 +141,8 @@ def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float
         Z = Xp[:, top]
         if scaling == "minmax":
             mu, sd = Z.min(0), Z.max(0) - Z.min(0)
+        elif scaling == "center":
+            mu, sd = Z.mean(0), np.ones(Z.shape[1], np.float32)
         elif scaling != "none":
             ref = Z[:n_bootstrap] if scaling == "bootstrap" else Z  # "pool": every candidate's scan
             mu, sd = ref.mean(0), ref.std(0)

@@ -83,7 +83,7 @@ class Setting:
 # Fig. 5: n_bootstrap at tau = 0.5; Fig. 6: tau at n_bootstrap = 50 (its tau = 0.5 run repeats one of Fig. 5's).
 PAPER_SETTINGS = (tuple(Setting("curious", nb, 0.5) for nb in (10, 25, 50, 100))
                   + tuple(Setting("curious", 50, t) for t in (0.05, 0.1, 0.5, 1.0, math.inf)))
-SCALINGS = ("none", "bootstrap", "pool", "minmax")
+SCALINGS = ("none", "bootstrap", "pool", "minmax", "center")
 BEYOND_SETTINGS = (Setting("random", 50, math.inf), Setting("lasvm", 50, math.inf))
 
 
@@ -97,7 +97,8 @@ class GridConfig:
     histogram fractions); "bootstrap", each standardised with the bootstrap set's mean and std; "pool",
     each standardised with the mean and std of the whole candidate pool (its scans, not its labels: the
     candidates are there before the robot acts); "minmax", the pool's range of each mapped onto [0, 1]
-    (LIBSVM's svm-scale). A std (range) below 1e-6 counts as 1. The measured choice: README, "scaling"."""
+    (LIBSVM's svm-scale); "center", the pool's mean taken off, the scale kept. A std (range) below 1e-6
+    counts as 1. The measured choice: README, "scaling"."""
 
     settings: tuple[Setting, ...] = PAPER_SETTINGS
     n_orderings: int = 10
@@ -287,6 +288,8 @@ def _one_ordering(data: LearnData, XT_test: jax.Array, cfg: GridConfig, key: jax
                 sd = jnp.sqrt(((Zp[:, :nb_max] - mu[:, None]) ** 2) @ w)
             elif cfg.scaling == "pool":
                 mu, sd = Zp.mean(1), Zp.std(1)
+            elif cfg.scaling == "center":
+                mu, sd = Zp.mean(1), jnp.ones(Zp.shape[0], Zp.dtype)
             else:  # "minmax": the pool's range onto [0, 1]
                 mu, sd = Zp.min(1), Zp.max(1) - Zp.min(1)
             sd = jnp.where(sd > 1e-6, sd, 1.0)[:, None]

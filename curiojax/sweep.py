@@ -424,6 +424,8 @@ def _ceiling(X, Y, X_test, Y_test, m, k, svm, scaling):
         Z, Zt = X[:, top], X_test[:, top]
         if scaling == "minmax":
             mu, sd = Z.min(0), Z.max(0) - Z.min(0)
+        elif scaling == "center":
+            mu, sd = Z.mean(0), jnp.ones(Z.shape[1], Z.dtype)
         elif scaling != "none":  # the ceiling's bootstrap set is the pool: "bootstrap" and "pool" agree here
             mu, sd = Z.mean(0), Z.std(0)
             sd = jnp.where(sd > 1e-6, sd, 1.0)

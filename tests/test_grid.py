@@ -92,7 +92,7 @@ def test_labels_must_be_binary():
         LearnData.create(X, np.full(10, 2), X, np.zeros(10))
 
 
-@pytest.mark.parametrize("scaling", ["none", "bootstrap", "pool", "minmax"])
+@pytest.mark.parametrize("scaling", ["none", "bootstrap", "pool", "minmax", "center"])
 def test_bootstrap_model_matches_linear_svc_under_each_scaling(data, scaling):
     """tau = 0 keeps the bootstrap model: it must be LinearSVC's on the bootstrap set's selected features,
     as they are ("none") or standardised with the bootstrap set's or the whole pool's statistics.
@@ -116,6 +116,8 @@ def test_bootstrap_model_matches_linear_svc_under_each_scaling(data, scaling):
             if scaling == "minmax":
                 lo, hi = X[:, top].min(0), X[:, top].max(0)
                 Zb, Zt = (Zb - lo) / (hi - lo), (Zt - lo) / (hi - lo)
+            elif scaling == "center":
+                Zb, Zt = Zb - X[:, top].mean(0), Zt - X[:, top].mean(0)
             elif scaling != "none":
                 ref = Zb if scaling == "bootstrap" else X[:, top]   # "pool": every candidate, unlabelled
                 mu, sd = ref.mean(0), ref.std(0)
