@@ -114,6 +114,9 @@ def test_sweep_files_parse_to_the_paper_cells():
     dense = config.load(ROOT / "sweeps/dense.toml")
     assert dense.data_kwargs == paper.data_kwargs and dense.learn.orderings == 100
     assert len(dense.learn.settings) == 200 and dense.learn.settings == scale.DENSE.settings  # bench scale's grid
+    sparse = config.load(ROOT / "sweeps/objects40.toml")
+    assert sparse.data_kwargs["objects"] == 40 and sparse.learn.scaling == "minmax"
+    assert sparse.learn.settings == paper.learn.settings[:-1]                     # the paper's cells, no LASVM
 
 
 def test_cells_of_rules_and_defaults():
