@@ -60,7 +60,7 @@ from curiojax import learner, relief
 from curiojax import physics as ph
 from curiojax import scene as sc
 from curiojax.featurize import features, n_features
-from curiojax.grid import SCALINGS
+from curiojax.grid import SCALINGS, scale_stats
 from curiojax.io import savez_atomic
 from curiojax.perception import PerceptionConfig
 from curiojax.scanner import scan
@@ -139,16 +139,8 @@ def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float
     for a in range(y.shape[0]):
         top = np.asarray(_relief_top(jnp.asarray(Xp[:n_bootstrap]), jnp.asarray(yp[a, :n_bootstrap]), relief_k, m))
         Z = Xp[:, top]
-        if scaling == "minmax":
-            mu, sd = Z.min(0), Z.max(0) - Z.min(0)
-        elif scaling == "center":
-            mu, sd = Z.mean(0), np.ones(Z.shape[1], np.float32)
-        elif scaling != "none":
-            ref = Z[:n_bootstrap] if scaling == "bootstrap" else Z  # "pool": every candidate's scan
-            mu, sd = ref.mean(0), ref.std(0)
-            sd = np.where(sd > 1e-6, sd, 1.0).astype(np.float32)  # as grid.py: a constant feature is centred only
-        else:
-            mu, sd = np.zeros(m, np.float32), np.ones(m, np.float32)
+        boot = (np.arange(n) < n_bootstrap).astype(np.float32) / n_bootstrap
+        mu, sd = scale_stats(Z, scaling, boot, xp=np)
         Zs = (Z - mu) / sd
         ckpt = None if budget is None else (budget,)
         w, b, res = learner.fit_online(Zs, yp[a], n_bootstrap, tau, rule, jax.random.fold_in(k_learn, a), ckpt, svm)

@@ -166,6 +166,27 @@ class GridResult:
     selected: jax.Array
 
 
+def scale_stats(Z, scaling: str, boot_weights=None, axis: int = 0, xp=jnp):
+    """Per-feature offset and scale of a `GridConfig.scaling`: the SVM sees a feature x as
+    (x - offset) / scale. Z: the pool's features, samples along `axis` and features along the other.
+    boot_weights: (n,) weights of the bootstrap samples, summing to 1 (for "bootstrap"; None: every
+    sample alike, as for "pool"). Returns (offset, scale), each (m,); a scale below 1e-6 counts as 1."""
+    m = Z.shape[1 - axis]
+    if scaling == "none":
+        return xp.zeros(m, Z.dtype), xp.ones(m, Z.dtype)
+    if scaling == "minmax":
+        offset, scale = Z.min(axis), Z.max(axis) - Z.min(axis)
+    elif scaling == "center":
+        offset, scale = Z.mean(axis), xp.ones(m, Z.dtype)
+    else:  # "pool", or "bootstrap" with its samples' weights
+        n = Z.shape[axis]
+        w = boot_weights if scaling == "bootstrap" and boot_weights is not None else xp.full(n, 1.0 / n, Z.dtype)
+        offset = xp.tensordot(w, Z, axes=([0], [axis]))
+        dev = Z - (offset[None, :] if axis == 0 else offset[:, None])
+        scale = xp.sqrt(xp.tensordot(w, dev ** 2, axes=([0], [axis])))
+    return offset, xp.where(scale > 1e-6, scale, 1.0)
+
+
 def bytes_per_ordering(data: LearnData, cfg: GridConfig) -> int:
     """Rough peak device memory of one ordering (bytes)."""
     (a, n), (n_test, d), m, u = data.y_train.shape, data.X_test.shape, cfg.n_select, len(cfg.bootstrap_sizes)
@@ -281,19 +302,9 @@ def _one_ordering(data: LearnData, XT_test: jax.Array, cfg: GridConfig, key: jax
         idx, mask = args
         Zp, Zt = XT_pool[idx], XT_test[idx]
         if cfg.scaling != "none":
-            # "bootstrap": the labelled set's statistics; "pool": every candidate's (no label needed)
-            if cfg.scaling == "bootstrap":
-                w = mask / mask.sum()
-                mu = Zp[:, :nb_max] @ w
-                sd = jnp.sqrt(((Zp[:, :nb_max] - mu[:, None]) ** 2) @ w)
-            elif cfg.scaling == "pool":
-                mu, sd = Zp.mean(1), Zp.std(1)
-            elif cfg.scaling == "center":
-                mu, sd = Zp.mean(1), jnp.ones(Zp.shape[0], Zp.dtype)
-            else:  # "minmax": the pool's range onto [0, 1]
-                mu, sd = Zp.min(1), Zp.max(1) - Zp.min(1)
-            sd = jnp.where(sd > 1e-6, sd, 1.0)[:, None]
-            Zp, Zt = (Zp - mu[:, None]) / sd, (Zt - mu[:, None]) / sd
+            boot = jnp.zeros(Zp.shape[1], Zp.dtype).at[:nb_max].set(mask / mask.sum())
+            mu, sd = scale_stats(Zp, cfg.scaling, boot, axis=1)
+            Zp, Zt = (Zp - mu[:, None]) / sd[:, None], (Zt - mu[:, None]) / sd[:, None]
         K = jax.lax.dot_general(Zp, Zp, (((0,), (0,)), ((), ())), precision=jax.lax.Precision.HIGH) + 1.0
         return Zp, Zt, K
 

@@ -43,7 +43,7 @@ import numpy as np
 
 from curiojax import config as cf
 from curiojax import learner, relief
-from curiojax.grid import LearnData, run_grid
+from curiojax.grid import LearnData, run_grid, scale_stats
 from curiojax.io import savez_atomic, write_text_atomic
 from curiojax.scene import ConfigError
 
@@ -422,13 +422,8 @@ def _ceiling(X, Y, X_test, Y_test, m, k, svm, scaling):
     def one(args):
         top, y, y_test = args
         Z, Zt = X[:, top], X_test[:, top]
-        if scaling == "minmax":
-            mu, sd = Z.min(0), Z.max(0) - Z.min(0)
-        elif scaling == "center":
-            mu, sd = Z.mean(0), jnp.ones(Z.shape[1], Z.dtype)
-        elif scaling != "none":  # the ceiling's bootstrap set is the pool: "bootstrap" and "pool" agree here
-            mu, sd = Z.mean(0), Z.std(0)
-            sd = jnp.where(sd > 1e-6, sd, 1.0)
+        if scaling != "none":  # the ceiling's bootstrap set is the pool: "bootstrap" and "pool" agree here
+            mu, sd = scale_stats(Z, scaling)
             Z, Zt = (Z - mu) / sd, (Zt - mu) / sd
         state = learner.bootstrap(learner.Gram.of(Z), y, n, svm)
         w, b = learner.primal(state.alpha, y, Z)
