@@ -3,7 +3,7 @@
 Runs the grid (`curiojax.grid.run_grid`) on a built dataset with each `GridConfig.scaling`, the paper's
 Fig. 5 and Fig. 6 cells, and, as an independent reference, scikit-learn's LinearSVC (C = 1, hinge) trained
 on each ordering's first n_bootstrap candidates with all features, raw and standardised the same way.
-Every accuracy is set against the majority-class rate of the test set ("always blocked").
+Every accuracy is set against the majority-class rate (`sweep.majority_rate`: "always blocked").
 
     python bench/scaling_study.py results/cache/<hash>.npz [--orderings 4] [--out results/bench/scaling-study-cpu.json]
 """
@@ -22,6 +22,7 @@ from curiojax import grid
 from curiojax.benchmarks.scan import device_info
 from curiojax.dataset import load_dataset
 from curiojax.io import write_text_atomic
+from curiojax.sweep import majority_rate
 
 SETTINGS = grid.PAPER_SETTINGS
 
@@ -65,7 +66,7 @@ def main() -> int:
     args = ap.parse_args()
     ds = load_dataset(args.dataset)
     data = ds.learn_data()
-    majority = np.maximum(ds.y_test.mean(1), 1 - ds.y_test.mean(1))
+    majority = majority_rate(data, tuple(range(ds.y_train.shape[0])))
     result = {"study": "feature scaling", "device": device_info(), "dataset": str(args.dataset),
               "config_hash": ds.config_hash, "labeller": ds.labeller,
               "train": list(ds.X_train.shape), "test": list(ds.X_test.shape),

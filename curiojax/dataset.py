@@ -396,18 +396,16 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
     room_keys, pose_keys = _keys(cfg.seed)
     arrays = {}
     has_kind = None
-    scenes = {name: _draw_room(room_keys[name], cfg.perception.scene) for name in SPLITS}
-    rows_of = {}
-    with contextlib.ExitStack() as stack:
-        pool = None
-        if labeller is None and cfg.engine == "c":
-            pool = stack.enter_context(ph.ReferencePool(cfg.physics))
+    on_host = labeller is None and cfg.engine == "c"
+    with ph.ReferencePool(cfg.physics) if on_host else contextlib.nullcontext() as pool:
+        rows_of = {}
         for name, need in zip(SPLITS, (cfg.train_poses, cfg.test_poses)):
+            scene = _draw_room(room_keys[name], cfg.perception.scene)
             seconds = timing.setdefault(name, []) if timing is not None else None
-            rows_of[name] = _draw_split(name, step, scenes[name], pose_keys[name], need, cfg, table, progress,
-                                        n_actions, pool, seconds)
+            rows_of[name] = scene, _draw_split(name, step, scene, pose_keys[name], need, cfg, table, progress,
+                                               n_actions, pool, seconds)
     for name in SPLITS:
-        scene, rows = scenes[name], rows_of[name]
+        scene, rows = rows_of[name]
         has_kind = "first_kind" in rows
         s = jax.tree.map(np.asarray, scene)
         arrays.update({

@@ -217,7 +217,7 @@ def run_grid(data: LearnData, cfg: GridConfig, key: jax.Array, devices=None) -> 
         cfg = dataclasses.replace(cfg, orderings_per_chunk=min(shard.shares(cfg.n_orderings, len(devices)), fit))
     if len(devices) == 1:
         return _run_grid(data, cfg, key)
-    return shard.to_host(_run_grid_sharded(data, cfg, key, shard.make_mesh(devices)))
+    return shard.to_host(_run_grid(data, cfg, key, shard.make_mesh(devices)))
 
 
 def distinct_cells(settings: tuple[Setting, ...]) -> tuple[tuple[int, ...], tuple[int, ...]]:
@@ -237,37 +237,32 @@ def distinct_cells(settings: tuple[Setting, ...]) -> tuple[tuple[int, ...], tupl
     return tuple(first), tuple(run_of)
 
 
-@functools.partial(jax.jit, static_argnames=("cfg",))
-def _run_grid(data: LearnData, cfg: GridConfig, key: jax.Array) -> GridResult:
-    chunk = cfg.orderings_per_chunk
-    n_chunks = -(-cfg.n_orderings // chunk)
-    # fold_in, not split: an ordering's key must not depend on how many orderings are padded in.
-    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_chunks * chunk)).reshape(n_chunks, chunk)
-    XT_test = data.X_test.T  # (d, n_test): a feature subset is then whole rows, copied, not single elements
-    out = jax.lax.map(jax.vmap(lambda k: _one_ordering(data, XT_test, cfg, k)), keys)
-    # (chunks, chunk, A, ...) -> (A, O, ...)
-    return jax.tree.map(lambda x: jnp.moveaxis(x.reshape((-1,) + x.shape[2:])[:cfg.n_orderings], 0, 1), out)
-
-
 @functools.partial(jax.jit, static_argnames=("cfg", "mesh"))
-def _run_grid_sharded(data: LearnData, cfg: GridConfig, key: jax.Array, mesh) -> GridResult:
-    """`_run_grid` with the orderings split over the mesh: each device maps its chunks of orderings."""
-    chunk = cfg.orderings_per_chunk
-    per_device = shard.shares(cfg.n_orderings, mesh.size, chunk)
-    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(mesh.size * per_device))
-    typed = jnp.issubdtype(keys.dtype, jax.dtypes.prng_key)
-    impl = jax.random.key_impl(keys) if typed else None
-    raw = jax.random.key_data(keys) if typed else keys   # shard_map takes plain arrays
+def _run_grid(data: LearnData, cfg: GridConfig, key: jax.Array, mesh=None) -> GridResult:
+    """Every ordering; with a mesh, the orderings split into equal shares (padded) over its devices."""
+    n_devices = 1 if mesh is None else mesh.size
+    per_device = shard.shares(cfg.n_orderings, n_devices, cfg.orderings_per_chunk)
+    # fold_in, not split: an ordering's key must not depend on how many orderings are padded in.
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n_devices * per_device))
+    if mesh is None:
+        out = _map_orderings(data, cfg, keys)
+    else:
+        typed = jnp.issubdtype(keys.dtype, jax.dtypes.prng_key)
+        impl = jax.random.key_impl(keys) if typed else None
+        wrap = (lambda raw: jax.random.wrap_key_data(raw, impl=impl)) if typed else (lambda raw: raw)
+        out = jax.shard_map(lambda data, raw: _map_orderings(data, cfg, wrap(raw)), mesh=mesh,
+                            in_specs=(P(), P(shard.AXIS)), out_specs=P(shard.AXIS), check_vma=False)(
+            data, jax.random.key_data(keys) if typed else keys)   # shard_map takes plain arrays
+    return jax.tree.map(lambda x: jnp.moveaxis(x[:cfg.n_orderings], 0, 1), out)   # (O, A, ...) -> (A, O, ...)
 
-    def local(data, raw):
-        k = jax.random.wrap_key_data(raw, impl=impl) if typed else raw
-        k = k.reshape((per_device // chunk, chunk) + k.shape[1:])
-        XT_test = data.X_test.T
-        return jax.lax.map(jax.vmap(lambda k: _one_ordering(data, XT_test, cfg, k)), k)
 
-    out = jax.shard_map(local, mesh=mesh, in_specs=(P(), P(shard.AXIS)), out_specs=P(shard.AXIS),
-                        check_vma=False)(data, raw)
-    return jax.tree.map(lambda x: jnp.moveaxis(x.reshape((-1,) + x.shape[2:])[:cfg.n_orderings], 0, 1), out)
+def _map_orderings(data: LearnData, cfg: GridConfig, keys: jax.Array) -> GridResult:
+    """The orderings of `keys` (O,), `orderings_per_chunk` at a time (O a multiple of it); fields as
+    GridResult with the ordering axis first."""
+    XT_test = data.X_test.T  # (d, n_test): a feature subset is then whole rows, copied, not single elements
+    chunks = keys.reshape((-1, cfg.orderings_per_chunk) + keys.shape[1:])
+    out = jax.lax.map(jax.vmap(lambda k: _one_ordering(data, XT_test, cfg, k)), chunks)
+    return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
 
 
 def _one_ordering(data: LearnData, XT_test: jax.Array, cfg: GridConfig, key: jax.Array) -> GridResult:

@@ -405,12 +405,12 @@ def initial_qpos(ep: Episode, config: PhysicsConfig, xp=jnp) -> jax.Array:
 
 
 def _too_fast(qvel: jax.Array, config: PhysicsConfig, xp=jnp) -> jax.Array:
-    """() bool: a linear speed above max_speed (m/s) or a spin above max_spin (rad/s). qvel is the robot's
-    (fwd, lat, yaw) then per object free joint (linear world, angular local)."""
-    obj = qvel[3:].reshape(-1, 6)
-    lin = xp.concatenate([xp.abs(qvel[:2]), xp.linalg.norm(obj[:, :3], axis=-1)])
-    ang = xp.concatenate([xp.abs(qvel[2:3]), xp.linalg.norm(obj[:, 3:], axis=-1)])
-    return (xp.max(lin) > config.max_speed) | (xp.max(ang) > config.max_spin)
+    """(...) bool: a linear speed above max_speed (m/s) or a spin above max_spin (rad/s). qvel (..., 3 + 6K)
+    is the robot's (fwd, lat, yaw) then per object free joint (linear world, angular local)."""
+    obj = qvel[..., 3:].reshape(qvel.shape[:-1] + (-1, 6))
+    lin = xp.concatenate([xp.abs(qvel[..., :2]), xp.linalg.norm(obj[..., :3], axis=-1)], axis=-1)
+    ang = xp.concatenate([xp.abs(qvel[..., 2:3]), xp.linalg.norm(obj[..., 3:], axis=-1)], axis=-1)
+    return (xp.max(lin, axis=-1) > config.max_speed) | (xp.max(ang, axis=-1) > config.max_spin)
 
 
 def _final_pose(ep: Episode, qpos, xp=jnp):
@@ -567,12 +567,9 @@ def reference_outcome(ep: Episode, config: PhysicsConfig = PhysicsConfig()) -> O
                 touch_step = np.where(hit & (touch_step == n_steps), step, touch_step)
         qpos_t[step], qvel_t[step] = d.qpos, d.qvel
         z_t[step] = d.xpos[obj_b, 2]
-    obj_v = qvel_t[:, 3:].reshape(n_steps, k, 6)
-    lin = max(np.abs(qvel_t[:, :2]).max(), np.linalg.norm(obj_v[..., :3], axis=-1).max(initial=0.0))
-    ang = max(np.abs(qvel_t[:, 2]).max(), np.linalg.norm(obj_v[..., 3:], axis=-1).max(initial=0.0))
     bad = bool(min_dist < -config.max_penetration)
     bad |= not (np.all(np.isfinite(qpos_t)) and np.all(np.isfinite(qvel_t)))
-    bad |= bool(lin > config.max_speed or ang > config.max_spin)  # as _too_fast, over all steps
+    bad |= bool(_too_fast(qvel_t, config, np).any())
     bad |= bool(np.any(e.active & ((z_t > z0 + config.max_rise) | (z_t < 0.0))))
     disp, lat = float(d.qpos[0]), float(d.qpos[1])
     xy0 = np.where(e.active[:, None], e.pos[:, :2], 0.0)

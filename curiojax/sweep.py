@@ -159,7 +159,7 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
     if learn.ceiling:
         path = out / "parts" / f"{run_hash}-ceiling.npz"
         ceiling = _load_part(path, run_hash)
-        if ceiling is None or "majority" not in ceiling:  # a part of an older version lacks it
+        if ceiling is None:
             t0 = time.perf_counter()
             ceiling = batch_ceiling(data, actions, gcfg.n_select, learn.neighbours, learn.svm(), gcfg.scaling)
             ceiling["seconds"] = np.float64(time.perf_counter() - t0)
@@ -174,7 +174,7 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
     write_text_atomic(out / "results.csv", results)
     write_text_atomic(out / "curves.csv", curves)
     if ceiling is not None:
-        write_text_atomic(out / "ceiling.csv", ceiling_table(ceiling, actions, n))
+        write_text_atomic(out / "ceiling.csv", ceiling_table(ceiling, majority_rate(data, actions), actions, n))
     if label_stats is not None:
         write_text_atomic(out / "label_stats.json", json.dumps(label_stats, indent=1, default=_json_default) + "\n")
     first = [seconds[c] for c in computed if c != "ceiling"]
@@ -376,13 +376,21 @@ def tables(parts: dict[int, dict], settings, checkpoints: tuple[int, ...], repor
     return res.getvalue(), cur.getvalue()
 
 
-def ceiling_table(ceiling: dict, actions: tuple[int, ...], n: int) -> str:
+def majority_rate(data: LearnData, actions: tuple[int, ...]) -> np.ndarray:
+    """(A,) test accuracy of always answering each action's commoner training label: the floor any
+    classifier must beat."""
+    idx = np.asarray(actions)
+    common = np.asarray(data.y_train)[idx].mean(1) >= 0.5
+    return (np.asarray(data.y_test)[idx] == common[:, None]).mean(1)
+
+
+def ceiling_table(ceiling: dict, majority: np.ndarray, actions: tuple[int, ...], n: int) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(CEILING_COLUMNS)
     for i, a in enumerate(actions):
         w.writerow((a, f"{ceiling['accuracy'][i]:.6f}", f"{ceiling['train_accuracy'][i]:.6f}", int(ceiling["features"]),
-                    n, int(ceiling["converged"][i]), f"{ceiling['majority'][i]:.6f}"))
+                    n, int(ceiling["converged"][i]), f"{majority[i]:.6f}"))
     return buf.getvalue()
 
 
@@ -398,18 +406,14 @@ def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm
     pool's mean and std, the pool being this cell's bootstrap set), and the learner's dual
     solver (`learner.bootstrap`: LinearSVC's hinge objective with C) is run to convergence
     (max |projected gradient| < svm.tol, at most 100 n coordinate steps; `converged` says which).
-    Returns arrays over the actions: accuracy, train_accuracy (float32, fractions), converged (bool),
-    majority (the test accuracy of always answering the training pool's commoner label: the floor any
-    classifier must beat); and features (m)."""
+    Returns arrays over the actions: accuracy, train_accuracy (float32, fractions), converged (bool);
+    and features (m)."""
     idx = jnp.asarray(actions)
     n = data.X_train.shape[0]
     svm = dataclasses.replace(svm, bootstrap_steps=max(svm.bootstrap_steps, 100 * n))
     acc, train, conv = _ceiling(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx], m, k, svm, scaling)
-    y, y_test = np.asarray(data.y_train)[np.asarray(actions)], np.asarray(data.y_test)[np.asarray(actions)]
-    common = (y.mean(1) >= 0.5).astype(np.int32)
-    majority = (y_test == common[:, None]).mean(1)
     return dict(accuracy=np.asarray(acc), train_accuracy=np.asarray(train), converged=np.asarray(conv),
-                features=np.int64(m), majority=majority)
+                features=np.int64(m))
 
 
 @functools.partial(jax.jit, static_argnames=("m", "k", "svm", "scaling"))

@@ -126,14 +126,14 @@ def main(args) -> int:
                "env_steps_per_s": b * config.n_steps / sec, "first_call_s": first}
         result["rows"].append(row)
         print(json.dumps(row), flush=True)
-        stats = out, rooms
+        stats = out, rooms, eps
         write_text_atomic(path, json.dumps(result, indent=1))  # a run cut short keeps its rows
         if sec > 120:  # the next batch would run past the device's 10-minute command limit
             break
-    if not on_gpu:
-        # The CPU engine of the datasets: C mj_step over the host's cores, the same episodes.
-        b = batches[-1]
-        eps = jax.tree.map(np.asarray, room_episodes(*random_rooms(b, config), b, config))
+    if not on_gpu and stats is not None:
+        # The CPU engine of the datasets: C mj_step over the host's cores, the last batch's episodes.
+        eps = jax.tree.map(np.asarray, stats[2])
+        b = len(eps.turn)
         with ph.ReferencePool(config) as pool:
             pool.outcomes(jax.tree.map(lambda x: x[:pool.processes], eps))  # workers started and warm
             t0 = time.perf_counter()
@@ -146,7 +146,7 @@ def main(args) -> int:
         print(json.dumps(result["c_engine"]), flush=True)
         write_text_atomic(path, json.dumps(result, indent=1))
     if stats is not None:
-        stats_out, (scenes, poses) = stats
+        stats_out, (scenes, poses), _ = stats
         result["labels"] = label_stats(stats_out, config)
         print(json.dumps(result["labels"]))
         n_agree = 16 if args.quick else (448 if on_gpu else 84)
