@@ -96,11 +96,12 @@ def test_labels_must_be_binary():
 def test_bootstrap_model_matches_linear_svc_under_each_scaling(data, scaling):
     """tau = 0 keeps the bootstrap model: it must be LinearSVC's on the bootstrap set's selected features,
     as they are ("none") or standardised with the bootstrap set's or the whole pool's statistics.
-    Features are rescaled by up to 30x so that the scalings give different models."""
+    Features are rescaled by up to 30x and offset so that the scalings give different models."""
     from sklearn.svm import LinearSVC
     rng = np.random.default_rng(1)
     scales = (10.0 ** rng.uniform(-1.0, 1.5, data.X_train.shape[1])).astype(np.float32)
-    X, Xt = np.asarray(data.X_train) * scales, np.asarray(data.X_test) * scales
+    offsets = (rng.uniform(0.0, 3.0, data.X_train.shape[1]) * scales).astype(np.float32)  # all-positive-ish, as scans
+    X, Xt = np.asarray(data.X_train) * scales + offsets, np.asarray(data.X_test) * scales + offsets
     d2 = LearnData.create(X, data.y_train, Xt, data.y_test)
     nb = 40
     cfg = GridConfig(settings=(Setting("curious", nb, 0.0),), n_orderings=2, n_select=30, report_at=(50,),
