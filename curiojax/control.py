@@ -48,8 +48,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import json
 import math
+import re
 from pathlib import Path
 
 import jax
@@ -516,22 +518,33 @@ def _stats(v) -> dict:
             "median": round(float(np.median(v)), 4), "per_room": [round(float(x), 4) for x in v]}
 
 
-def compare(config: WanderConfig, controllers: dict, scenes: Scene, poses, keys, chunk: int | None = None) -> dict:
+def compare(config: WanderConfig, controllers: dict, scenes: Scene, poses, keys, chunk: int | None = None,
+            parts: str | Path | None = None) -> dict:
     """Runs each controller in the same rooms with the same keys; JSON-ready summary.
 
-    controllers: name -> (policy, Classifiers or None). Returns {name: {stalls_per_100, distance_per_action,
-    stalls_against_objects_per_100, no_affordance_per_100, objects_pushed, ... : mean/sd/median over rooms and
-    per room; pooled totals}}.
+    controllers: name -> (policy, Classifiers or None). parts: a folder where each controller's trajectories
+    are saved as soon as they are done (`<name>.npz`) and read back instead of rerun, so that an interrupted
+    comparison resumes; the caller keys the folder by everything the trajectories depend on. Returns
+    {name: {stalls_per_100, distance_per_action, stalls_against_objects_per_100, no_affordance_per_100,
+    objects_pushed, ... : mean/sd/median over rooms and per room; pooled totals}}.
     """
     out = {}
     for name, (policy, clf) in controllers.items():
-        traj = run_rooms(config, policy, clf, scenes, poses, keys, chunk)
+        part = Path(parts) / (re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_") + ".npz") if parts else None
+        if part is not None and part.exists():
+            with np.load(part) as z:
+                traj = Trajectory(**{f.name: z[f.name] for f in dataclasses.fields(Trajectory)})
+            resumed = True
+        else:
+            traj, resumed = run_rooms(config, policy, clf, scenes, poses, keys, chunk), False
+            if part is not None:
+                savez_atomic(part, **{f.name: getattr(traj, f.name) for f in dataclasses.fields(traj)})
         m = jax.tree.map(np.asarray, jax.vmap(lambda t: metrics(t, config.n_actions))(
             jax.tree.map(jnp.asarray, traj)))
         steps = m["steps"].astype(np.float64)
         per100 = lambda k: 100.0 * m[k] / steps
         out[name] = {
-            "policy": policy,
+            "policy": policy, "resumed": resumed,
             "stalls_per_100": _stats(m["stalls_per_100"]),
             "distance_per_action": _stats(m["distance_per_action"]),
             "stalls_against_objects_per_100": _stats(per100("stalls_against_objects")),
@@ -724,7 +737,11 @@ def wander_command(args) -> int:
         ctrl = {"curious": ("classifier", curious), "no curiosity, 400": ("classifier", plain),
                 "always forward": ("forward", None), "oracle": ("oracle", None)}
         t1 = time.perf_counter()
-        result = compare(config, ctrl, scenes, poses, keys, args.chunk)
+        # The trajectories depend on the rooms, steps, seed and classifiers, nothing else.
+        h = hashlib.sha256(json.dumps([args.rooms, args.steps, args.seed, args.objects, args.room_size]).encode())
+        for leaf in jax.tree.leaves((curious, plain)):
+            h.update(np.ascontiguousarray(leaf).tobytes())
+        result = compare(config, ctrl, scenes, poses, keys, args.chunk, parts=out / "parts" / h.hexdigest()[:16])
         meta["run_s"] = round(time.perf_counter() - t1, 1)
         note = (f"\n{args.rooms} random rooms ({args.objects} objects, {args.room_size:g} m), {args.steps} actions "
                 f"each, seed {args.seed}; the same rooms, start poses and step keys for every controller. Curious: "

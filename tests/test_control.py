@@ -49,7 +49,7 @@ def stack(*trees):
 @pytest.fixture(scope="module")
 def oracle_rooms():
     """The oracle wander vmapped over two rooms: the one MJX compile of this module (~40 s on 2 cores)."""
-    run = jax.jit(jax.vmap(C.make_wander(CFG, "oracle"), in_axes=(None, 0, 0, 0)))
+    run = C._rooms_runner(CFG, "oracle")  # the one compare() uses: its test below reuses this compile
     return lambda scenes, keys: run(None, stack(*scenes), jnp.stack([POSE] * len(scenes)), jnp.stack(keys))
 
 
@@ -150,6 +150,27 @@ def test_vmapped_rooms_run_independently(runs):
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=1e-5, err_msg=name)
     for name in ("action", "afforded", "stalled", "pushed", "no_affordance"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def test_compare_saves_each_controller_and_resumes(runs, tmp_path, monkeypatch):
+    """compare() saves each controller's trajectories as it finishes and, run again, reads them back instead
+    of simulating (an interrupted comparison loses nothing); the summary is the same either way."""
+    scenes, poses = stack(SPHERE_AHEAD, BOX_AHEAD), jnp.stack([POSE, POSE])
+    keys = jnp.stack([KEY, jax.random.key(5)])
+    ctrl = {"oracle": ("oracle", None)}
+    first = C.compare(CFG, ctrl, scenes, poses, keys, parts=tmp_path)
+    assert (tmp_path / "oracle.npz").exists() and not first["oracle"]["resumed"]
+    assert first["oracle"]["pooled"]["steps"] == 2 * CFG.steps
+    # the sphere room's oracle run as the module's fixture saw it: one push, forward, no stall
+    assert first["oracle"]["objects_pushed"]["per_room"][0] >= 1
+
+    def no_simulation(*a, **k):
+        raise AssertionError("a saved controller was simulated again")
+    monkeypatch.setattr(C, "run_rooms", no_simulation)
+    again = C.compare(CFG, ctrl, scenes, poses, keys, parts=tmp_path)
+    assert again["oracle"]["resumed"]
+    assert {k: v for k, v in again["oracle"].items() if k != "resumed"} == \
+        {k: v for k, v in first["oracle"].items() if k != "resumed"}
 
 
 def test_classifiers_decide_and_round_trip(tmp_path):
