@@ -109,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tag", default=None, help="suffix of the JSON file name (default: the device kind)")
     p.add_argument("--batches", type=int, nargs="+", default=None,
                    help="physics: the batch sizes to time (default 256 4096 16384 on a GPU, 64 on a CPU)")
+    p.add_argument("--impl", nargs="+", choices=("jax", "warp"), default=None,
+                   help="physics: MJX implementations timed side by side on the same episodes (default jax; "
+                        "warp needs warp-lang)")
     p.set_defaults(func=_bench)
 
     p = sub.add_parser("run", help="a sweep file end to end: data, sweep, report (see README: Sweep files)")

@@ -36,7 +36,7 @@ _DATA_KEYS = {
     "seed": (int, 0, 2**31 - 1),
     "batch": (int, 1, 65_536),
 }
-ENGINES = ("auto", "mjx", "c")  # = dataset.ENGINES (not imported from there: it pulls in the physics)
+ENGINES = ("auto", "mjx", "warp", "c")  # = dataset.ENGINES (not imported from there: it pulls in the physics)
 _SET_KEYS = ("tau", "n_bootstrap", "rules")
 _LEARN_KEYS = ("actions", "orderings", "tau", "n_bootstrap", "rules", "grid", "checkpoints", "curve_every",
                "features", "neighbours", "C", "seed", "reprocess", "lasvm_candidates", "ceiling", "part_actions", "scaling")

@@ -99,7 +99,7 @@ from curiojax.scene import KIND_NAMES, ConfigError, Scene, SceneConfig, _check, 
 FORMAT = "curiojax-dataset/1"
 MAX_DRAW_FACTOR = 2  # at most this many times the requested poses are drawn per split
 SPLITS = ("train", "test")
-ENGINES = ("auto", "mjx", "c")
+ENGINES = ("auto", "mjx", "warp", "c")
 # Modules whose code shapes the data: their source is part of the hash, so an edited physics or scanner
 # never silently reuses a stale cache.
 _SOURCES = ("scene", "scanner", "featurize", "perception", "physics", "mjcf", "dataset")
@@ -116,10 +116,12 @@ class DataConfig:
     train_poses, test_poses: poses kept (unflagged) from the training and the test room. objects: object
     slots of each room; room_size: its side (m); both override `perception.scene`. seed: the random seed.
     batch: poses per jitted step (memory/speed; it is in the hash, as XLA may round differently at another
-    batch size). engine: who steps the physics: "mjx" (inside the jitted step, on the device), "c"
+    batch size). engine: who steps the physics: "mjx" (inside the jitted step, on the device), "warp"
+    (the same through MuJoCo Warp, `physics.PhysicsConfig.impl` "warp": needs warp-lang), "c"
     (MuJoCo's C `mj_step` on the host's cores, `physics.ReferencePool`, the same model; on a CPU it is
     ~50x faster than MJX) or "auto" (resolved at construction: "c" when JAX's default backend is the
-    CPU, else "mjx"); the resolved engine is in the hash. physics: the labels (`physics.PhysicsConfig`).
+    CPU, else "mjx"); the resolved engine is in the hash. physics: the labels (`physics.PhysicsConfig`);
+    engine "warp" sets its impl to "warp" and "mjx" to "jax" ("c" steps the model of the impl given).
     perception: robot, scanner and features (`perception.PerceptionConfig`); its scene is the room
     statistics, with n_objects = objects and room_size = room_size.
     """
@@ -152,6 +154,13 @@ class DataConfig:
         _check(self.engine in ENGINES, "engine", f"one of {', '.join(ENGINES)}", self.engine)
         if self.engine == "auto":
             object.__setattr__(self, "engine", "c" if jax.default_backend() == "cpu" else "mjx")
+        if self.engine == "warp":
+            import importlib.util
+            _check(importlib.util.find_spec("warp") is not None, "engine",
+                   '"warp" with warp-lang installed (pip install warp-lang==1.18.0), or "mjx", "c", "auto"', self.engine)
+        if self.engine in ("mjx", "warp"):
+            impl = "warp" if self.engine == "warp" else "jax"
+            object.__setattr__(self, "physics", dataclasses.replace(self.physics, impl=impl))
         # Normalised so that equal configurations print (and hash) the same: 3 and 3.0 m are one room.
         for name in ("train_poses", "test_poses", "objects", "seed", "batch"):
             object.__setattr__(self, name, int(getattr(self, name)))
@@ -227,7 +236,7 @@ def _batch_step(perception: PerceptionConfig, physics: ph.PhysicsConfig, batch: 
     poses over them (`curiojax.shard`; the batch is padded to a multiple of their number inside the
     step, the padding dropped: pose i is keyed by i alone, so the rows do not change)."""
     on_host = labeller is None and engine == "c"
-    label = None if on_host else (ph.make_labeller(physics) if labeller is None else labeller)
+    label = None if on_host else (ph.make_labeller(physics, poses=batch) if labeller is None else labeller)
     angles = jnp.deg2rad(jnp.asarray(physics.angles_deg, jnp.float32))
     pixels = _pixels(perception)
     channels = perception.features.channels

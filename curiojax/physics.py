@@ -35,6 +35,15 @@ all, batched with `jax.vmap`:
   contacts, so the constraint solver sees 192 rows instead of ~1,200. On one H200 at batch 4,096 this
   ran 9x faster than colliding everything (148k against 16k env-steps/s, `results/bench/`), with the same
   labels on 99.9% of random episodes (measured with slots (3, 3, 4), before the mesh-twin floor contact).
+* MuJoCo Warp (`PhysicsConfig.impl = "warp"`, MJX's `impl="warp"`, needs warp-lang): it collides every
+  pair type natively, box-cylinder included, and its plane-cylinder contact is right, so its template has
+  one primitive cylinder per cylinder slot (no mesh twin; the C reference then compiles the same model)
+  and no pair or contact caps. Two differences to the JAX path: the contacts of all worlds share one
+  buffer (`make_simulator(worlds=...)` sizes it; an overflow flags the batch), so an episode finds its own
+  contacts through its constraint rows; and the world's geoms (the walls) are placed once, in the data,
+  so each episode writes its room's walls there. Measured on the 2-core CPU (`results/bench/`): labels equal
+  to C on the canonical scenes (tests) and on 62 of 64 random episodes; C's own plane-cylinder contact
+  reports 3-6 cm penetrations under some upright cylinders (flagged by C, not by Warp).
 * Walls are planes (every object-wall pair is a cheap plane pair); the floor is a plane.
 * Every object has the same mass `object_mass` (40 kg) and friction 0.8 whatever its size, so that
   sliding any object needs mu m g = 314 N, far above the 40 N drive (boxes, upright cylinders and lying
@@ -88,8 +97,15 @@ _PARTNERS = {
 }
 
 
-def _con(bit: int) -> str:
-    return f'contype="{bit}" conaffinity="{_PARTNERS[bit]}"'
+# MuJoCo Warp collides every pair type natively (cylinder-box included, its plane-cylinder is right), so
+# there a cylinder is a single primitive geom with the partners of both twins.
+_PARTNERS_WARP = {bit: (p | _CYL if p & _CYL_MESH else p) & ~_CYL_MESH for bit, p in _PARTNERS.items()}
+_PARTNERS_WARP[_CYL] = _PARTNERS[_CYL] | _PARTNERS[_CYL_MESH]
+IMPLS = ("jax", "warp")
+
+
+def _con(bit: int, impl: str = "jax") -> str:
+    return f'contype="{bit}" conaffinity="{(_PARTNERS_WARP if impl == "warp" else _PARTNERS)[bit]}"'
 
 
 def kind_group(kind):
@@ -116,7 +132,11 @@ class PhysicsConfig:
         `tests/test_physics.py` and the module docstring.
     max_geom_pairs: MJX broad phase: of each group of same-type geom pairs only this many nearest (by
         bounding sphere) are collided each step (-1: all). max_contact_points: contacts kept per step,
-        the deepest (-1: all). Both only shape the MJX model; C MuJoCo collides every pair.
+        the deepest (-1: all). Both only shape the MJX-JAX model; C MuJoCo collides every pair.
+    impl: the MJX implementation, "jax" (MJX in JAX, with the cylinders' mesh twins) or "warp" (MuJoCo
+        Warp through MJX, `pip install warp-lang`: every pair collided natively, each cylinder one primitive
+        geom; the C reference then compiles that model too). warp_contacts: with "warp", contacts allocated
+        per episode (world), and 4x as many constraint rows; an episode that overflows them is flagged.
     """
 
     angles_deg: tuple[float, ...] = (0.0, 20.0, -20.0, 40.0, -40.0, 60.0, -60.0)
@@ -127,6 +147,8 @@ class PhysicsConfig:
     slots: tuple[int, int, int] = (4, 4, 6)
     max_geom_pairs: int = 3
     max_contact_points: int = 48
+    impl: str = "jax"
+    warp_contacts: int = 64
     timestep: float = 0.01
     iterations: int = 10
     robot_mass: float = 22.0
@@ -152,6 +174,9 @@ class PhysicsConfig:
         _c(len(self.slots) == 3 and all(isinstance(n, int) and 0 <= n <= 64 for n in self.slots)
            and sum(self.slots) >= 1, "slots", "3 integers (boxes, spheres, cylinders) in [0, 64], sum >= 1",
            self.slots)
+        _c(self.impl in IMPLS, "impl", " or ".join(f'"{i}"' for i in IMPLS), self.impl)
+        _c(isinstance(self.warp_contacts, int) and 8 <= self.warp_contacts <= 1024, "warp_contacts",
+           "an integer in [8, 1024]", self.warp_contacts)
         for name in ("max_geom_pairs", "max_contact_points"):
             v = getattr(self, name)
             _c(isinstance(v, int) and (v == -1 or v >= 1), name, "-1 (all) or an integer >= 1", v)
@@ -335,18 +360,20 @@ def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) ->
     None. The MJX path compiles the template once and writes each episode into its leaves
     (`make_simulator`); the C reference compiles this XML per episode."""
     template = ep is None
+    impl = config.impl
+    con = lambda bit: _con(bit, impl)
     e = jax.tree.map(np.asarray, _template(config) if template else ep)
     rl, rw, rh = RobotConfig().length, RobotConfig().width, RobotConfig().height
     half = float(e.room_size) / 2
     unit = cylinder_mesh_vertices(MESH_SEGMENTS)
     f = lambda v: " ".join(f"{x:.9g}" for x in np.ravel(v))
     assets = ['<material name="plain" rgba=".7 .7 .7 1"/>']
-    world = [f'<geom name="floor" type="plane" size="{half} {half} 0.1" {_con(_FLOOR)} '
+    world = [f'<geom name="floor" type="plane" size="{half} {half} 0.1" {con(_FLOOR)} '
              f'material="plain"/>']
     for name, axis in zip(WALL_NAMES, WALL_NORMALS):
         pos = -half * np.asarray(axis, float) + np.array([0.0, 0.0, 0.5])
         world.append(f'<geom name="{name}" type="plane" size="{half} 0.5 0.1" pos="{f(pos)}" zaxis="{f(axis)}" '
-                     f'{_con(_WALL)}/>')
+                     f'{con(_WALL)}/>')
     hq = np.asarray(_heading_quat(e.heading))
     world.append(
         f'<body name="robot" pos="{f(e.robot_xy)} {rh / 2 + ROBOT_CLEARANCE}" quat="{f(hq)}">'
@@ -354,7 +381,7 @@ def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) ->
         f'<joint name="yaw" type="hinge" axis="0 0 1"/>'
         f'<inertial pos="0 0 0" mass="{config.robot_mass}" '
         f'diaginertia="{f(config.robot_mass / 12 * np.array([rw**2 + rh**2, rl**2 + rh**2, rl**2 + rw**2]))}"/>'
-        f'<geom name="robot" type="box" size="{rl / 2} {rw / 2} {rh / 2}" {_con(_ROBOT)} '
+        f'<geom name="robot" type="box" size="{rl / 2} {rw / 2} {rh / 2}" {con(_ROBOT)} '
         f'friction="{config.robot_friction}" priority="1"/></body>')
     inertia = np.asarray(_inertia(e.kind, e.half, config.object_mass))
     park = np.asarray(_park(config))
@@ -365,13 +392,15 @@ def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) ->
         quat = e.quat[i] if active else np.array([1.0, 0, 0, 0])
         h = e.half[i] if not template else np.ones(3)
         if g == 0:
-            geom = f'<geom name="obj{i}" type="box" size="{f(h)}" {_con(_BOX)} {fr}/>'
+            geom = f'<geom name="obj{i}" type="box" size="{f(h)}" {con(_BOX)} {fr}/>'
         elif g == 1:
-            geom = f'<geom name="obj{i}" type="sphere" size="{h[0]:.9g}" {_con(_SPHERE)} {fr}/>'
+            geom = f'<geom name="obj{i}" type="sphere" size="{h[0]:.9g}" {con(_SPHERE)} {fr}/>'
+        elif impl == "warp":
+            geom = f'<geom name="obj{i}" type="cylinder" size="{h[0]:.9g} {h[2]:.9g}" {con(_CYL)} {fr}/>'
         else:
             assets.append(f'<mesh name="cyl{i}" vertex="{f(unit * h)}"/>')
-            geom = (f'<geom name="obj{i}" type="mesh" mesh="cyl{i}" {_con(_CYL_MESH)} {fr}/>'
-                    f'<geom name="cyl{i}" type="cylinder" size="{h[0]:.9g} {h[2]:.9g}" {_con(_CYL)} {fr}/>')
+            geom = (f'<geom name="obj{i}" type="mesh" mesh="cyl{i}" {con(_CYL_MESH)} {fr}/>'
+                    f'<geom name="cyl{i}" type="cylinder" size="{h[0]:.9g} {h[2]:.9g}" {con(_CYL)} {fr}/>')
         world.append(
             f'<body name="obj{i}" pos="{f(pos)}" quat="{f(quat)}" gravcomp="{1 if template or not active else 0}">'
             f'<freejoint/><inertial pos="0 0 0" mass="{config.object_mass}" diaginertia="{f(inertia[i])}"/>'
@@ -381,7 +410,7 @@ def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) ->
     acts = (servo("fwd", 400, config.drive_force) + servo("lat", 400, config.lateral_force)
             + servo("yaw", 20, config.turn_torque))
     custom = "".join(f'<numeric name="{n}" data="{getattr(config, n)}"/>'
-                     for n in ("max_geom_pairs", "max_contact_points") if getattr(config, n) > 0)
+                     for n in ("max_geom_pairs", "max_contact_points") if getattr(config, n) > 0 and impl == "jax")
     return (f'<mujoco>\n<compiler inertiafromgeom="false"/>\n'
             f'<option timestep="{config.timestep}" solver="Newton" iterations="{config.iterations}" '
             f'ls_iterations="{2 * config.iterations}"/>\n'
@@ -425,28 +454,56 @@ def _first_kind(ep: Episode, touch_step, n_steps, xp=jnp):
     return xp.where(touch_step[first] < n_steps, ep.kind[first], -1).astype(xp.int32)
 
 
-def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0):
+def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0, worlds: int | None = None):
     """Compiles the template once and returns `simulate(ep) -> Outcome` (pure, jit/vmap-able), or with
     trace_every > 0 `simulate(ep) -> (Outcome, robot_xy (T, 2), object_xy (T, K, 2))` sampled every
-    trace_every steps (world frame, m)."""
+    trace_every steps (world frame, m).
+
+    worlds: with `config.impl` "warp", the most episodes one call simulates at once (all vmapped axes
+    together): MuJoCo Warp holds the contacts of every world in one buffer of worlds * warp_contacts,
+    allocated here. A larger batch overflows it, and then every episode of that batch is flagged."""
     import mujoco
     from mujoco import mjx
+    warp = config.impl == "warp"
+    if warp and not worlds:
+        raise ValueError("make_simulator: impl 'warp' needs worlds (the batch size)")
     mj = mujoco.MjModel.from_xml_string(episode_mjcf(None, config))
-    base = mjx.put_model(mj)
+    base = mjx.put_model(mj, impl=config.impl)
     k = config.k_objects
     group = config.slot_group
     gid = lambda n: mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, n)
     obj_g = np.array([gid(f"obj{i}") for i in range(k)])
     box_s, sph_s, cyl_s = (np.flatnonzero(group == g) for g in range(3))
-    prim_g = np.array([gid(f"cyl{i}") for i in cyl_s], int)
+    # the geoms that carry a cylinder's true size: the primitive twins (jax), the cylinders themselves (warp)
+    prim_g = obj_g[cyl_s] if warp else np.array([gid(f"cyl{i}") for i in cyl_s], int)
     wall_g = np.array([gid(n) for n in WALL_NAMES])
     robot_g = gid("robot")
     robot_b = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, "robot")
     obj_b = np.array([mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, f"obj{i}") for i in range(k)])
-    mesh_ids = [int(mj.geom_dataid[obj_g[i]]) for i in cyl_s]
-    unit_mesh = [base._impl.mesh_convex[m] for m in mesh_ids]
-    data0 = mjx.make_data(base)
+    if warp:
+        njmax = 4 * config.warp_contacts
+        data0 = mjx.make_data(mj, impl="warp", naconmax=worlds * config.warp_contacts, njmax=njmax)
+    else:
+        mesh_ids = [int(mj.geom_dataid[obj_g[i]]) for i in cyl_s]
+        unit_mesh = [base._impl.mesh_convex[m] for m in mesh_ids]
+        data0 = mjx.make_data(base)
+    contact_rows = (mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTIONLESS, mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL,
+                    mujoco.mjtConstraint.mjCNSTR_CONTACT_ELLIPTIC)
     n_steps = config.n_steps
+
+    def contacts(d):
+        """(geom (n, 2), dist (n,), overflow ()) of this episode's contacts after a step. MJX-JAX keeps them
+        per episode (candidates that do not touch have a positive dist); MuJoCo Warp keeps one buffer for
+        every world, so they are found through this world's constraint rows, which name their contact."""
+        if not warp:
+            return d._impl.contact.geom, d._impl.contact.dist, jnp.bool_(False)
+        nefc, nacon = d._impl.nefc.reshape(()), d._impl.nacon.reshape(())
+        rows = jnp.arange(njmax) < nefc
+        rows &= jnp.isin(d._impl.efc__type, jnp.asarray([int(c) for c in contact_rows]))
+        cid = jnp.where(rows, d._impl.efc__id, 0)
+        geom = jnp.where(rows[:, None], d._impl.contact__geom[cid], -1)
+        dist = jnp.where(rows, d._impl.contact__dist[cid], jnp.inf)
+        return geom, dist, (nefc > njmax) | (nacon >= worlds * config.warp_contacts)
 
     def model_for(ep: Episode):
         half = ep.half
@@ -465,6 +522,11 @@ def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0
             body_quat=base.body_quat.at[robot_b].set(_heading_quat(ep.heading)),
             geom_pos=base.geom_pos.at[wall_g].set(jnp.asarray(WALL_NORMALS) * -0.5 * ep.room_size
                                                   + jnp.array([0.0, 0.0, 0.5])))
+        if warp:  # Warp's broad phase reads each geom's box (centre, half extents in its frame)
+            r, hl = half[:, 0], half[:, 2]
+            ext = jnp.where((group == 2)[:, None], jnp.stack([r, r, hl], -1), jnp.where((group == 1)[:, None],
+                            jnp.stack([r, r, r], -1), half))
+            return mx.replace(geom_aabb=base.geom_aabb.at[obj_g, 1].set(ext))
         meshes = list(base._impl.mesh_convex)
         for j, m in enumerate(mesh_ids):
             s = half[cyl_s[j]]
@@ -477,6 +539,8 @@ def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0
     def simulate(ep: Episode):
         mx = model_for(ep)
         d = data0.replace(qpos=initial_qpos(ep, config))
+        if warp:  # Warp places the world's own geoms once, in make_data: the walls of this room go in here
+            d = d.replace(geom_xpos=d.geom_xpos.at[wall_g].set(mx.geom_pos[wall_g]))
         z0 = ep.pos[:, 2]
         xy0 = jnp.where(ep.active[:, None], ep.pos[:, :2], 0.0)
 
@@ -484,13 +548,13 @@ def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0
             d, touch_step, bad = carry
             d = d.replace(ctrl=controls(ep, step * config.timestep, config))
             d = mjx.step(mx, d)
-            geom, dist = d._impl.contact.geom, d._impl.contact.dist
+            geom, dist, overflow = contacts(d)
             robot_hit = jnp.any(geom == robot_g, -1) & (dist < 1e-3)                          # (ncon,)
             hit = jnp.any(robot_hit[:, None] & jnp.any(geom[:, :, None] == obj_g, 1), 0)      # (K,)
             touch_step = jnp.where(hit & (touch_step == n_steps), step, touch_step)
             obj = d.xpos[obj_b]
             bad = bad | ~jnp.all(jnp.isfinite(d.qpos)) | ~jnp.all(jnp.isfinite(d.qvel)) | _too_fast(d.qvel, config)
-            bad = bad | (jnp.min(dist) < -config.max_penetration)
+            bad = bad | (jnp.min(dist) < -config.max_penetration) | overflow
             bad = bad | jnp.any(ep.active & ((obj[:, 2] > z0 + config.max_rise) | (obj[:, 2] < 0.0)))
             out = (d.xpos[robot_b, :2], obj[:, :2]) if trace_every else None
             return (d, touch_step, bad), out
@@ -513,10 +577,11 @@ def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0
     return simulate
 
 
-def make_labeller(config: PhysicsConfig = PhysicsConfig()):
+def make_labeller(config: PhysicsConfig = PhysicsConfig(), poses: int | None = None):
     """Returns `label(scene, pose) -> Outcome` with a leading action axis (len(config.angles_deg),), in the
-    order of config.angles_deg (forward first). Pure; jit/vmap over (scene, pose) adds batch axes."""
-    simulate = make_simulator(config)
+    order of config.angles_deg (forward first). Pure; jit/vmap over (scene, pose) adds batch axes.
+    poses: with impl "warp", the most poses labelled at once (`make_simulator`'s worlds / actions)."""
+    simulate = make_simulator(config, worlds=poses and poses * len(config.angles_deg))
     angles = jnp.deg2rad(jnp.asarray(config.angles_deg, jnp.float32))
 
     def label(scene: Scene, pose: jax.Array) -> Outcome:

@@ -3,6 +3,7 @@ resampled, the cache, determinism, and one end-to-end build with the real MJX la
 the C engine, checked against the physics and each other. A stand-in labeller (pure JAX, no MJX) keeps the other builds fast; all its
 builds share one compiled step (same perception, physics and batch)."""
 import dataclasses
+import importlib.util
 import json
 import typing
 
@@ -230,6 +231,13 @@ def test_real_physics_end_to_end_mjx_and_c_engines(tmp_path, capsys):
     total = ds.y_train.size + ds.y_test.size
     assert agree >= 0.9 * total, (agree, total)  # 35 of 35 when written (boxes only: no oblique cylinders)
     assert 0 < ds.y_train.sum() + ds.y_test.sum() < total  # both labels occur: the agreement is not trivial
+    if importlib.util.find_spec("warp") is not None:  # MuJoCo Warp: its own model (impl in the hash), same rule
+        w_cfg = dataclasses.replace(cfg, engine="warp")
+        assert w_cfg.physics.impl == "warp"
+        dw = D.load_dataset(D.build_dataset(w_cfg, tmp_path, progress=False))
+        assert dw.labeller == "warp" and np.array_equal(dw.X_train, ds.X_train)
+        agree_w = int((dw.y_train == ds.y_train).sum() + (dw.y_test == ds.y_test).sum())
+        assert agree_w >= 0.9 * total, (agree_w, total)
     stats = D.label_stats(ds)
     json.dumps(stats)
     assert stats["flagged"]["total"]["draws"] >= 5 and stats["per_kind"]["available"]
@@ -237,7 +245,7 @@ def test_real_physics_end_to_end_mjx_and_c_engines(tmp_path, capsys):
 
 def test_engine_is_checked_and_resolved():
     assert D.DataConfig(train_poses=2, test_poses=1).engine == ("c" if jax.default_backend() == "cpu" else "mjx")
-    with pytest.raises(sc.ConfigError, match="engine must be one of auto, mjx, c"):
+    with pytest.raises(sc.ConfigError, match="engine must be one of auto, mjx, warp, c"):
         D.DataConfig(engine="gpu")
     from curiojax import config
     assert config.ENGINES == D.ENGINES

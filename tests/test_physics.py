@@ -51,9 +51,15 @@ CASES = [
 ]
 
 
-@pytest.fixture(scope="module")
-def mjx_outcomes():
-    simulate = jax.jit(jax.vmap(ph.make_simulator(CFG)))
+@pytest.fixture(scope="module", params=ph.IMPLS)
+def mjx_outcomes(request):
+    """(config, episodes, outcomes) of every canonical case, for each MJX implementation: "jax", and
+    "warp" (MuJoCo Warp, its own model without mesh twins; skipped without warp-lang)."""
+    if request.param == "warp":
+        pytest.importorskip("warp")
+    cfg = dataclasses.replace(CFG, impl=request.param)
+    n = len(CASES) + 3
+    simulate = jax.jit(jax.vmap(ph.make_simulator(cfg, worlds=n if request.param == "warp" else None)))
     eps = [ph.make_episode(s, POSE, jnp.float32(math.radians(a)), CFG) for _, s, a, _ in CASES]
     wall = ph.make_episode(one_object(sc.SPHERE, [.1] * 3, 0.05, 0.0, 1.2), jnp.array([1.0, 0.0, 0.0]),
                            jnp.float32(0.0), CFG)  # 0.275 m from the +x wall, object off the path
@@ -64,11 +70,11 @@ def mjx_outcomes():
     overlap = ph.make_episode(one_object(sc.BOX, [.3, .3, .3], -0.35), POSE, jnp.float32(0.0), CFG)
     batch = jax.tree.map(lambda *a: jnp.stack(a), *eps, wall, overlap, wall_small)
     out = jax.tree.map(np.asarray, simulate(batch))
-    return batch, out
+    return cfg, batch, out
 
 
 def test_canonical_affordances(mjx_outcomes):
-    _, out = mjx_outcomes
+    _, _, out = mjx_outcomes
     for i, (name, _, _, want) in enumerate(CASES):
         assert not out.flagged[i], name
         assert bool(out.traversable[i]) == want, (name, out.displacement[i])
@@ -79,7 +85,7 @@ def test_canonical_affordances(mjx_outcomes):
 
 
 def test_wall_blocks_and_overlap_is_flagged(mjx_outcomes):
-    _, out = mjx_outcomes
+    _, _, out = mjx_outcomes
     wall, overlap, wall_small = len(CASES), len(CASES) + 1, len(CASES) + 2
     for w in (wall, wall_small):  # the walls follow the room's size
         assert not out.flagged[w] and not out.traversable[w]
@@ -90,10 +96,11 @@ def test_wall_blocks_and_overlap_is_flagged(mjx_outcomes):
 
 
 def test_mjx_matches_c_mj_step(mjx_outcomes):
-    """The episode compiled from its own XML (scaled mesh) and stepped by C gives MJX's label."""
-    batch, out = mjx_outcomes
+    """The episode compiled from its own XML (scaled mesh; for warp, plain cylinders) and stepped by C
+    gives MJX's label."""
+    cfg, batch, out = mjx_outcomes
     for i in range(len(CASES) + 3):
-        ref = ph.reference_outcome(jax.tree.map(lambda a: a[i], batch), CFG)
+        ref = ph.reference_outcome(jax.tree.map(lambda a: a[i], batch), cfg)
         name = CASES[i][0] if i < len(CASES) else "wall/overlap"
         assert bool(ref.traversable) == bool(out.traversable[i]), name
         assert bool(ref.flagged) == bool(out.flagged[i]), name

@@ -1,5 +1,7 @@
 """`curiojax bench physics`: episodes/s and env-steps/s of the MJX labeller (`make_simulator`, K objects,
-one (room, pose, action) per episode) at several batch sizes, the compile time, where a step's time goes
+one (room, pose, action) per episode) at several batch sizes, for each MJX implementation asked for
+(`--impl jax warp`: the same episodes, side by side, with the ratio and the label agreement to the first),
+the compile time, where a step's time goes
 (collision alone against the whole step), and the label statistics of the batch: traversable rate per
 action, per kind of the object the robot touched first, and the share of flagged episodes.
 Writes results/bench/physics-<device>.json."""
@@ -76,8 +78,8 @@ def _c_pair(args):
 
 
 def agreement(n: int, config: ph.PhysicsConfig, out: ph.Outcome, scenes, poses) -> dict:
-    """On the first n episodes of the rooms (`random_rooms`) that gave `out`: MJX against C mj_step on the
-    same model, and the configured slots against every object of the room (both by C)."""
+    """On the first n episodes of the rooms (`random_rooms`) that gave `out`: MJX (config.impl) against C
+    mj_step on the same model, and the configured slots against every object of the room (both by C)."""
     import multiprocessing
     n = min(n, len(out.flagged))
     a = len(config.angles_deg)
@@ -96,43 +98,53 @@ def agreement(n: int, config: ph.PhysicsConfig, out: ph.Outcome, scenes, poses) 
 
 
 def main(args) -> int:
-    config = ph.PhysicsConfig()
+    impls = list(getattr(args, "impl", None) or ["jax"])
     info = device_info()
     on_gpu = info["platform"] == "gpu"
     batches = [16] if args.quick else ([256, 4096, 16384] if on_gpu else [64])
     batches = list(getattr(args, "batches", None) or batches)
-    simulate = ph.make_simulator(config)
-    fn = jax.jit(jax.vmap(simulate))
+    config = ph.PhysicsConfig()
     result = {"benchmark": "physics", "device": info, "config": {"slots": list(config.slots), "max_geom_pairs": config.max_geom_pairs,
-              "max_contact_points": config.max_contact_points,
+              "max_contact_points": config.max_contact_points, "warp_contacts": config.warp_contacts,
               "n_steps": config.n_steps, "timestep": config.timestep, "solver": f"Newton x{config.iterations}",
-              "angles_deg": list(config.angles_deg)}, "rows": []}
+              "angles_deg": list(config.angles_deg)}, "impls": impls, "rows": []}
     tag = args.tag or ("gpu" if on_gpu else "cpu")
     path = os.path.join(args.out_dir, f"physics-{tag}.json")
-    stats = None
+    last = {}  # impl -> (outcome, rooms, episodes) of its largest batch that ran
     for b in batches:
         rooms = random_rooms(b, config)
         eps = room_episodes(*rooms, b, config)
-        try:
-            t0 = time.perf_counter()
-            out = jax.block_until_ready(fn(eps))
-            first = time.perf_counter() - t0
-            sec, out = _timed(fn, eps, repeats=1 if not on_gpu else 2)
-        except Exception as e:  # out of device memory at this batch size: record and stop growing
-            result["rows"].append({"batch": b, "error": f"{type(e).__name__}: {str(e)[:200]}"})
-            print(json.dumps(result["rows"][-1]))
-            break
-        row = {"batch": b, "seconds_per_batch": sec, "episodes_per_s": b / sec,
-               "env_steps_per_s": b * config.n_steps / sec, "first_call_s": first}
-        result["rows"].append(row)
-        print(json.dumps(row), flush=True)
-        stats = out, rooms, eps
-        write_text_atomic(path, json.dumps(result, indent=1))  # a run cut short keeps its rows
-        if sec > 120:  # the next batch would run past the device's 10-minute command limit
-            break
-    if not on_gpu and stats is not None:
+        for impl in impls:  # side by side: the same episodes for every implementation
+            cfg = dataclasses.replace(config, impl=impl)
+            fn = jax.jit(jax.vmap(ph.make_simulator(cfg, worlds=b if impl == "warp" else None)))
+            try:
+                t0 = time.perf_counter()
+                out = jax.block_until_ready(fn(eps))
+                first = time.perf_counter() - t0
+                sec, out = _timed(fn, eps, repeats=1 if not on_gpu else 2)
+            except Exception as e:  # out of device memory at this batch size: record and stop growing
+                result["rows"].append({"impl": impl, "batch": b, "error": f"{type(e).__name__}: {str(e)[:200]}"})
+                print(json.dumps(result["rows"][-1]))
+                continue
+            row = {"impl": impl, "batch": b, "seconds_per_batch": sec, "episodes_per_s": b / sec,
+                   "env_steps_per_s": b * config.n_steps / sec, "first_call_s": first,
+                   "flagged_share": float(np.asarray(out.flagged).mean()),
+                   "traversable_rate": float(np.asarray(out.traversable).mean())}
+            if impl != impls[0] and impls[0] in last and len(last[impls[0]][2].turn) == b:
+                ref = last[impls[0]][0]
+                row[f"ratio_to_{impls[0]}"] = last[impls[0]][3] / sec
+                ok = ~np.asarray(out.flagged) & ~np.asarray(ref.flagged)
+                row[f"label_agreement_with_{impls[0]}"] = float((np.asarray(out.traversable) == np.asarray(ref.traversable))[ok].mean())
+            result["rows"].append(row)
+            print(json.dumps(row), flush=True)
+            last[impl] = (out, rooms, eps, sec)
+            write_text_atomic(path, json.dumps(result, indent=1))  # a run cut short keeps its rows
+        if any(r.get("seconds_per_batch", 0) > 120 for r in result["rows"][-len(impls):]):
+            break  # the next batch would run past the device's 10-minute command limit
+    if not on_gpu and last:
         # The CPU engine of the datasets: C mj_step over the host's cores, the last batch's episodes.
-        eps = jax.tree.map(np.asarray, stats[2])
+        out0, _, eps0, sec0 = last[impls[0]]
+        eps = jax.tree.map(np.asarray, eps0)
         b = len(eps.turn)
         with ph.ReferencePool(config) as pool:
             pool.outcomes(jax.tree.map(lambda x: x[:pool.processes], eps))  # workers started and warm
@@ -141,19 +153,22 @@ def main(args) -> int:
             sec = time.perf_counter() - t0
         result["c_engine"] = {"batch": b, "processes": pool.processes, "seconds_per_batch": sec,
                               "episodes_per_s": b / sec, "env_steps_per_s": b * config.n_steps / sec,
-                              "ratio_to_mjx_same_batch": (b / sec) / result["rows"][-1]["episodes_per_s"]
-                              if "episodes_per_s" in result["rows"][-1] else None}
+                              f"ratio_to_{impls[0]}_same_batch": sec0 / sec}
         print(json.dumps(result["c_engine"]), flush=True)
         write_text_atomic(path, json.dumps(result, indent=1))
-    if stats is not None:
-        stats_out, (scenes, poses), _ = stats
-        result["labels"] = label_stats(stats_out, config)
-        print(json.dumps(result["labels"]))
-        n_agree = 16 if args.quick else (448 if on_gpu else 84)
-        result["agreement"] = agreement(min(n_agree, batches[-1]), config, stats_out, scenes, poses)
-        print(json.dumps(result["agreement"]))
+    n_agree = 16 if args.quick else (448 if on_gpu else 84)
+    result["labels"], result["agreement"] = {}, {}
+    for impl, (out, (scenes, poses), _, _) in last.items():
+        cfg = dataclasses.replace(config, impl=impl)
+        result["labels"][impl] = label_stats(out, cfg)
+        print(json.dumps({impl: result["labels"][impl]}))
+        result["agreement"][impl] = agreement(min(n_agree, len(out.flagged)), cfg, out, scenes, poses)
+        print(json.dumps({impl: result["agreement"][impl]}))
     write_text_atomic(path, json.dumps(result, indent=1))  # the rows are kept if the breakdown fails
-    # where the time goes: the collision stage alone against a whole step
+    if "jax" not in impls:
+        print(f"wrote {path}")
+        return 0
+    # where the time goes (MJX-JAX): the collision stage alone against a whole step
     from mujoco import mjx
     import mujoco
     mj = mujoco.MjModel.from_xml_string(ph.episode_mjcf(None, config))
