@@ -41,9 +41,10 @@ all, batched with `jax.vmap`:
   and no pair or contact caps. Two differences to the JAX path: the contacts of all worlds share one
   buffer (`make_simulator(worlds=...)` sizes it; an overflow flags the batch), so an episode finds its own
   contacts through its constraint rows; and the world's geoms (the walls) are placed once, in the data,
-  so each episode writes its room's walls there. Measured on the 2-core CPU (`results/bench/`): labels equal
-  to C on the canonical scenes (tests) and on 62 of 64 random episodes; C's own plane-cylinder contact
-  reports 3-6 cm penetrations under some upright cylinders (flagged by C, not by Warp).
+  so each episode writes its room's walls there. Measured on the 2-core CPU: labels equal to C's on the
+  canonical scenes (tests) and on 58 of 59 random episodes (`results/bench/physics-cpu-warp.json`). C's
+  own plane-cylinder contact reports 3-6 cm penetrations under some upright cylinders, so C flags
+  episodes that Warp does not (5 of 64).
 * Walls are planes (every object-wall pair is a cheap plane pair); the floor is a plane.
 * Every object has the same mass `object_mass` (40 kg) and friction 0.8 whatever its size, so that
   sliding any object needs mu m g = 314 N, far above the 40 N drive (boxes, upright cylinders and lying
