@@ -345,10 +345,11 @@ class Trajectory:
     kind: jax.Array
 
 
-def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier"):
+def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier", rooms: int = 1):
     """Returns `wander(classifiers, scene, pose, key) -> Trajectory`, pure and jitted; `jax.vmap` over
     (scene, pose, key) runs many rooms at once (classifiers: None for the "forward" and "oracle"
     policies, or shared with in_axes None). policy: "classifier", "forward" or "oracle" (static).
+    rooms: with physics impl "warp", the most rooms vmapped at once (it sizes Warp's contact buffer).
     Randomness per step t: fold_in(key, t) split into the scan noise, the tie-break of the priority
     order and the side of a nothing-afforded turn, so runs of different policies with one key share them.
     """
@@ -358,7 +359,8 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
     angles = jnp.deg2rad(jnp.asarray(angles_deg, jnp.float32))
     forward = int(np.argmin(np.abs(angles_deg)))
     largest = math.radians(max(abs(a) for a in angles_deg))
-    simulate = ph.make_simulator(pc)
+    worlds = rooms * (len(angles_deg) if policy == "oracle" else 1) if pc.impl == "warp" else None
+    simulate = ph.make_simulator(pc, worlds=worlds)
     threshold = pc.success_fraction * pc.expected
     scanner, feat_cfg = config.perception.scanner, config.perception.features
 
@@ -493,9 +495,9 @@ def run_rooms(config: WanderConfig, policy: str, classifiers: Classifiers | None
               chunk: int | None = None) -> Trajectory:
     """The wander of `policy` in every room (leading axis R), `chunk` rooms at a time (None: all at once),
     as numpy Trajectory arrays with a leading (R,) axis."""
-    run = _rooms_runner(config, policy)
     r = poses.shape[0]
     chunk = r if chunk is None else max(1, min(chunk, r))
+    run = _rooms_runner(config, policy, chunk if config.physics.impl == "warp" else 1)
     parts = []
     for s in range(0, r, chunk):
         idx = jnp.arange(s, min(s + chunk, r))
@@ -507,9 +509,10 @@ def run_rooms(config: WanderConfig, policy: str, classifiers: Classifiers | None
 
 
 @functools.lru_cache(maxsize=8)
-def _rooms_runner(config: WanderConfig, policy: str):
-    """One compiled, room-vmapped wander per (config, policy): both learned controllers share one."""
-    return jax.jit(jax.vmap(make_wander(config, policy), in_axes=(None, 0, 0, 0)))
+def _rooms_runner(config: WanderConfig, policy: str, rooms: int = 1):
+    """One compiled, room-vmapped wander per (config, policy, rooms): both learned controllers share one.
+    rooms: the rooms run at once, needed by physics impl "warp" only (1 otherwise, one compile for all)."""
+    return jax.jit(jax.vmap(make_wander(config, policy, rooms), in_axes=(None, 0, 0, 0)))
 
 
 def _stats(v) -> dict:
@@ -704,7 +707,11 @@ def wander_command(args) -> int:
     if args.compare and args.classifiers:
         raise ConfigError("--compare trains both learned controllers from --dataset (or a small built one); "
                           "leave out --classifiers")
-    config = WanderConfig(steps=args.steps)
+    config = WanderConfig(steps=args.steps, physics=ph.PhysicsConfig(impl=args.physics_impl))
+    if args.physics_impl == "warp":
+        import importlib.util
+        _check(importlib.util.find_spec("warp") is not None, "--physics-impl",
+               '"warp" with warp-lang installed (pip install warp-lang==1.18.0), or "jax"', args.physics_impl)
     scene_cfg = sc.SceneConfig(room_size=args.room_size, n_objects=args.objects)
     log = lambda msg: print(f"wander: {msg}", file=sys.stderr, flush=True)
     key = jax.random.PRNGKey(args.seed)
@@ -729,6 +736,7 @@ def wander_command(args) -> int:
     t_train = time.perf_counter() - t0
     dev = jax.devices()[0]
     meta = {"steps": args.steps, "seed": args.seed, "objects": args.objects, "room_size": args.room_size,
+            "physics_impl": args.physics_impl,
             "classifiers": data_note, "training": info, "device": f"{dev.platform}: {dev.device_kind}",
             "train_s": round(t_train, 1)}
     if args.compare:
@@ -738,7 +746,8 @@ def wander_command(args) -> int:
                 "always forward": ("forward", None), "oracle": ("oracle", None)}
         t1 = time.perf_counter()
         # The trajectories depend on the rooms, steps, seed and classifiers, nothing else.
-        h = hashlib.sha256(json.dumps([args.rooms, args.steps, args.seed, args.objects, args.room_size]).encode())
+        h = hashlib.sha256(json.dumps([args.rooms, args.steps, args.seed, args.objects, args.room_size,
+                                       args.physics_impl]).encode())
         for leaf in jax.tree.leaves((curious, plain)):
             h.update(np.ascontiguousarray(leaf).tobytes())
         result = compare(config, ctrl, scenes, poses, keys, args.chunk, parts=out / "parts" / h.hexdigest()[:16])

@@ -141,6 +141,20 @@ def test_oracle_pushes_a_sphere_avoids_a_box_and_turns_when_boxed_in(runs):
     assert int(m["no_affordance"]) == CFG.steps and int(m["action_counts"][-1]) == CFG.steps and int(m["stalls"]) == 0
 
 
+def test_oracle_with_warp_physics_takes_the_same_actions(runs):
+    """The oracle's wander with MuJoCo Warp physics (its own model, `PhysicsConfig.impl` "warp") in the
+    sphere and box rooms: the same afforded actions, choices and outcomes as with MJX-JAX."""
+    pytest.importorskip("warp")
+    cfg = dataclasses.replace(CFG, physics=dataclasses.replace(CFG.physics, impl="warp"))
+    traj = C.run_rooms(cfg, "oracle", None, stack(SPHERE_AHEAD, BOX_AHEAD), jnp.stack([POSE, POSE]),
+                       jnp.stack([KEY, jax.random.key(5)]))
+    for r, name in enumerate(("sphere", "box")):
+        want = runs[name]
+        for field in ("afforded", "action", "stalled", "pushed", "flagged"):
+            np.testing.assert_array_equal(getattr(traj, field)[r], getattr(want, field), err_msg=f"{name} {field}")
+        np.testing.assert_allclose(traj.poses[r], want.poses, atol=0.02, err_msg=name)
+
+
 def test_vmapped_rooms_run_independently(runs):
     """A room's run does not depend on the other rooms of its batch or its place in it: the sphere room
     with the same key, first beside the box room, then second beside the boxed-in room. (Against an
