@@ -727,16 +727,16 @@ def wander_command(args) -> int:
                ds.X_train.shape[1])
         data_note = f"trained on {ds.path} ({ds.X_train.shape[0]} training poses)"
         log(f"training the curious classifiers (tau 0.5, n_bootstrap 50) on {ds.X_train.shape[0]} poses")
-        curious, info = train_classifiers(ds, k_train, 50, 0.5)
+        curious, info = train_classifiers(ds, k_train, 50, 0.5, scaling=args.scaling)
         save_classifiers(curious, out / "classifiers" / "curious", info, config.n_features)
         if args.compare:
             log("training the no-curiosity classifiers (tau inf, 400 interactions)")
-            plain, plain_info = train_classifiers(ds, k_train, 50, math.inf, budget=400)
+            plain, plain_info = train_classifiers(ds, k_train, 50, math.inf, budget=400, scaling=args.scaling)
             save_classifiers(plain, out / "classifiers" / "no_curiosity_400", plain_info, config.n_features)
     t_train = time.perf_counter() - t0
     dev = jax.devices()[0]
     meta = {"steps": args.steps, "seed": args.seed, "objects": args.objects, "room_size": args.room_size,
-            "physics_impl": args.physics_impl,
+            "physics_impl": args.physics_impl, "scaling": args.scaling,
             "classifiers": data_note, "training": info, "device": f"{dev.platform}: {dev.device_kind}",
             "train_s": round(t_train, 1)}
     if args.compare:
