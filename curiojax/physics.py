@@ -416,7 +416,7 @@ def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) ->
             f'<option timestep="{config.timestep}" solver="Newton" iterations="{config.iterations}" '
             f'ls_iterations="{2 * config.iterations}"/>\n'
             + (f"<custom>{custom}</custom>\n" if custom else "")
-            + f'<asset>\n' + "\n".join(assets) + "\n</asset>\n<worldbody>\n" + "\n".join(world)
+            + '<asset>\n' + "\n".join(assets) + "\n</asset>\n<worldbody>\n" + "\n".join(world)
             + f"\n</worldbody>\n<actuator>{acts}</actuator>\n</mujoco>\n")
 
 
