@@ -44,7 +44,9 @@ all, batched with `jax.vmap`:
   so each episode writes its room's walls there. Measured on the 2-core CPU: labels equal to C's on the
   canonical scenes (tests) and on 58 of 59 random episodes (`results/bench/physics-cpu-warp.json`). C's
   own plane-cylinder contact reports 3-6 cm penetrations under some upright cylinders, so C flags
-  episodes that Warp does not (5 of 64).
+  episodes that Warp does not (5 of 64). On one H100 (`results/bench/physics-gpu-warp*.json`): 1.20e6
+  env-steps/s at batch 4,096, 11.6x MJX-JAX on the same episodes, with the same labels on 97.8% of them,
+  and 1.80e6 at batch 16,384; the first call compiles Warp's kernels (197 s with an empty cache).
 * Walls are planes (every object-wall pair is a cheap plane pair); the floor is a plane.
 * Every object has the same mass `object_mass` (40 kg) and friction 0.8 whatever its size, so that
   sliding any object needs mu m g = 314 N, far above the 40 N drive (boxes, upright cylinders and lying
