@@ -6,6 +6,7 @@ import argparse
 import importlib
 import sys
 
+from curiojax.grid import SCALINGS
 from curiojax.scene import ConfigError
 
 BENCHMARKS = ("scan", "learn", "physics", "scale")
@@ -148,7 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "controllers over --rooms rooms: compare.md, compare.json, compare.png")
     p.add_argument("--rooms", type=int, default=4, help="with --compare: random rooms (default 4)")
     p.add_argument("--chunk", type=int, default=None, help="with --compare: rooms run at once (default all)")
-    p.add_argument("--scaling", choices=("none", "bootstrap", "pool", "minmax", "center"), default="none",
+    p.add_argument("--scaling", choices=SCALINGS, default="none",
                    help="feature scaling of the trained classifiers, as [learn] scaling (default none)")
     p.add_argument("--physics-impl", choices=("jax", "warp"), default="jax",
                    help="MJX implementation of the executed (and the oracle's) episodes; warp needs warp-lang")

@@ -709,9 +709,8 @@ def wander_command(args) -> int:
                           "leave out --classifiers")
     config = WanderConfig(steps=args.steps, physics=ph.PhysicsConfig(impl=args.physics_impl))
     if args.physics_impl == "warp":
-        import importlib.util
-        _check(importlib.util.find_spec("warp") is not None, "--physics-impl",
-               '"warp" with warp-lang installed (pip install warp-lang==1.18.0), or "jax"', args.physics_impl)
+        _check(ph.warp_installed(), "--physics-impl", f'"warp" with warp-lang installed ({ph.WARP_INSTALL}), or "jax"',
+               args.physics_impl)
     scene_cfg = sc.SceneConfig(room_size=args.room_size, n_objects=args.objects)
     log = lambda msg: print(f"wander: {msg}", file=sys.stderr, flush=True)
     key = jax.random.PRNGKey(args.seed)
@@ -745,7 +744,8 @@ def wander_command(args) -> int:
         ctrl = {"curious": ("classifier", curious), "no curiosity, 400": ("classifier", plain),
                 "always forward": ("forward", None), "oracle": ("oracle", None)}
         t1 = time.perf_counter()
-        # The trajectories depend on the rooms, steps, seed and classifiers, nothing else.
+        # The trajectories depend on the rooms (count, seed, objects, size), the steps, the physics and the
+        # classifiers, nothing else.
         h = hashlib.sha256(json.dumps([args.rooms, args.steps, args.seed, args.objects, args.room_size,
                                        args.physics_impl]).encode())
         for leaf in jax.tree.leaves((curious, plain)):

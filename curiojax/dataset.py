@@ -155,9 +155,8 @@ class DataConfig:
         if self.engine == "auto":
             object.__setattr__(self, "engine", "c" if jax.default_backend() == "cpu" else "mjx")
         if self.engine == "warp":
-            import importlib.util
-            _check(importlib.util.find_spec("warp") is not None, "engine",
-                   '"warp" with warp-lang installed (pip install warp-lang==1.18.0), or "mjx", "c", "auto"', self.engine)
+            _check(ph.warp_installed(), "engine",
+                   f'"warp" with warp-lang installed ({ph.WARP_INSTALL}), or "mjx", "c", "auto"', self.engine)
         if self.engine in ("mjx", "warp"):
             impl = "warp" if self.engine == "warp" else "jax"
             object.__setattr__(self, "physics", dataclasses.replace(self.physics, impl=impl))

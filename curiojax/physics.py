@@ -105,6 +105,13 @@ _PARTNERS = {
 _PARTNERS_WARP = {bit: (p | _CYL if p & _CYL_MESH else p) & ~_CYL_MESH for bit, p in _PARTNERS.items()}
 _PARTNERS_WARP[_CYL] = _PARTNERS[_CYL] | _PARTNERS[_CYL_MESH]
 IMPLS = ("jax", "warp")
+WARP_INSTALL = "pip install warp-lang==1.18.0"
+
+
+def warp_installed() -> bool:
+    """MuJoCo Warp's one extra requirement, warp-lang, is importable (impl "warp" needs it)."""
+    import importlib.util
+    return importlib.util.find_spec("warp") is not None
 
 
 def _con(bit: int, impl: str = "jax") -> str:
