@@ -110,7 +110,7 @@ def main(args) -> int:
               "angles_deg": list(config.angles_deg)}, "impls": impls, "rows": []}
     tag = args.tag or ("gpu" if on_gpu else "cpu")
     path = os.path.join(args.out_dir, f"physics-{tag}.json")
-    last = {}  # impl -> (outcome, rooms, episodes) of its largest batch that ran
+    last = {}  # impl -> (outcome, rooms, episodes, seconds) of its largest batch that ran
     for b in batches:
         rooms = random_rooms(b, config)
         eps = room_episodes(*rooms, b, config)
@@ -143,7 +143,7 @@ def main(args) -> int:
             break  # the next batch would run past the device's 10-minute command limit
     if not on_gpu and last:
         # The CPU engine of the datasets: C mj_step over the host's cores, the last batch's episodes.
-        out0, _, eps0, sec0 = last[impls[0]]
+        out0, _, eps0, sec0 = next(iter(last.values()))
         eps = jax.tree.map(np.asarray, eps0)
         b = len(eps.turn)
         with ph.ReferencePool(config) as pool:
@@ -153,18 +153,20 @@ def main(args) -> int:
             sec = time.perf_counter() - t0
         result["c_engine"] = {"batch": b, "processes": pool.processes, "seconds_per_batch": sec,
                               "episodes_per_s": b / sec, "env_steps_per_s": b * config.n_steps / sec,
-                              f"ratio_to_{impls[0]}_same_batch": sec0 / sec}
+                              f"ratio_to_{next(iter(last))}_same_batch": sec0 / sec}
         print(json.dumps(result["c_engine"]), flush=True)
         write_text_atomic(path, json.dumps(result, indent=1))
     n_agree = 16 if args.quick else (448 if on_gpu else 84)
-    result["labels"], result["agreement"] = {}, {}
+    # Written after each stage: a run cut short by the device's time limit keeps what it finished.
+    result["labels"] = {impl: label_stats(out, dataclasses.replace(config, impl=impl)) for impl, (out, *_) in last.items()}
+    print(json.dumps(result["labels"]))
+    write_text_atomic(path, json.dumps(result, indent=1))
+    result["agreement"] = {}
     for impl, (out, (scenes, poses), _, _) in last.items():
         cfg = dataclasses.replace(config, impl=impl)
-        result["labels"][impl] = label_stats(out, cfg)
-        print(json.dumps({impl: result["labels"][impl]}))
         result["agreement"][impl] = agreement(min(n_agree, len(out.flagged)), cfg, out, scenes, poses)
         print(json.dumps({impl: result["agreement"][impl]}))
-    write_text_atomic(path, json.dumps(result, indent=1))  # the rows are kept if the breakdown fails
+        write_text_atomic(path, json.dumps(result, indent=1))
     if "jax" not in impls:
         print(f"wrote {path}")
         return 0
