@@ -36,15 +36,16 @@ all, batched with `jax.vmap`:
   ran 9x faster than colliding everything (148k against 16k env-steps/s, `results/bench/`), with the same
   labels on 99.9% of random episodes (measured with slots (3, 3, 4), before the mesh-twin floor contact).
 * MuJoCo Warp (`PhysicsConfig.impl = "warp"`, MJX's `impl="warp"`, needs warp-lang): it collides every
-  pair type natively, box-cylinder included, and its plane-cylinder contact is right, so its template has
+  pair type natively, box-cylinder included, and its plane-cylinder contact showed no false penetration
+  under upright cylinders in the tests and benchmarks, so its template has
   one primitive cylinder per cylinder slot (no mesh twin; the C reference then compiles the same model)
   and no pair or contact caps. Two differences to the JAX path: the contacts of all worlds share one
   buffer (`make_simulator(worlds=...)` sizes it; an overflow flags the batch), so an episode finds its own
   contacts through its constraint rows; and the world's geoms (the walls) are placed once, in the data,
   so each episode writes its room's walls there. Measured on the 2-core CPU: labels equal to C's on the
-  canonical scenes (tests) and on 58 of 59 random episodes (`results/bench/physics-cpu-warp.json`). C's
-  own plane-cylinder contact reports 3-6 cm penetrations under some upright cylinders, so C flags
-  episodes that Warp does not (5 of 64). On one H100 (`results/bench/physics-gpu-warp*.json`): 1.20e6
+  canonical scenes (tests) and on 58 of 59 random episodes (`results/bench/physics-cpu-warp.json`); C
+  flagged 5 of those 64 and Warp none. In another 64-episode sample, every C flag that Warp did not share
+  came from C's own plane-cylinder contact reporting 3-6 cm penetrations under an upright cylinder. On one H100 (`results/bench/physics-gpu-warp*.json`): 1.20e6
   env-steps/s at batch 4,096, 11.6x MJX-JAX on the same episodes, with the same labels on 97.8% of them,
   and 1.80e6 at batch 16,384; the first call compiles Warp's kernels (197 s with an empty cache).
 * Walls are planes (every object-wall pair is a cheap plane pair); the floor is a plane.
@@ -102,7 +103,8 @@ _PARTNERS = {
 
 # MuJoCo Warp collides every pair type natively (cylinder-box included, its plane-cylinder is right), so
 # there a cylinder is a single primitive geom with the partners of both twins.
-_PARTNERS_WARP = {bit: (p | _CYL if p & _CYL_MESH else p) & ~_CYL_MESH for bit, p in _PARTNERS.items()}
+_PARTNERS_WARP = {bit: (p | _CYL if p & _CYL_MESH else p) & ~_CYL_MESH for bit, p in _PARTNERS.items()
+                  if bit != _CYL_MESH}
 _PARTNERS_WARP[_CYL] = _PARTNERS[_CYL] | _PARTNERS[_CYL_MESH]
 IMPLS = ("jax", "warp")
 WARP_INSTALL = "pip install warp-lang==1.18.0"
@@ -493,12 +495,13 @@ def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0
     if warp:
         njmax = 4 * config.warp_contacts
         data0 = mjx.make_data(mj, impl="warp", naconmax=worlds * config.warp_contacts, njmax=njmax)
+        contact_rows = jnp.asarray([int(mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTIONLESS),
+                                    int(mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL),
+                                    int(mujoco.mjtConstraint.mjCNSTR_CONTACT_ELLIPTIC)])
     else:
         mesh_ids = [int(mj.geom_dataid[obj_g[i]]) for i in cyl_s]
         unit_mesh = [base._impl.mesh_convex[m] for m in mesh_ids]
         data0 = mjx.make_data(base)
-    contact_rows = (mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTIONLESS, mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL,
-                    mujoco.mjtConstraint.mjCNSTR_CONTACT_ELLIPTIC)
     n_steps = config.n_steps
 
     def contacts(d):
@@ -509,7 +512,7 @@ def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0
             return d._impl.contact.geom, d._impl.contact.dist, jnp.bool_(False)
         nefc, nacon = d._impl.nefc.reshape(()), d._impl.nacon.reshape(())
         rows = jnp.arange(njmax) < nefc
-        rows &= jnp.isin(d._impl.efc__type, jnp.asarray([int(c) for c in contact_rows]))
+        rows &= jnp.isin(d._impl.efc__type, contact_rows)
         cid = jnp.where(rows, d._impl.efc__id, 0)
         geom = jnp.where(rows[:, None], d._impl.contact__geom[cid], -1)
         dist = jnp.where(rows, d._impl.contact__dist[cid], jnp.inf)

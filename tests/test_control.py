@@ -175,8 +175,7 @@ def test_compare_saves_each_controller_and_resumes(runs, tmp_path, monkeypatch):
     first = C.compare(CFG, ctrl, scenes, poses, keys, parts=tmp_path)
     assert (tmp_path / "oracle.npz").exists() and not first["oracle"]["resumed"]
     assert first["oracle"]["pooled"]["steps"] == 2 * CFG.steps
-    # the sphere room's oracle run as the module's fixture saw it: one push, forward, no stall
-    assert first["oracle"]["objects_pushed"]["per_room"][0] >= 1
+    assert first["oracle"]["objects_pushed"]["per_room"][0] >= 1  # the sphere room: the sphere was pushed
 
     def no_simulation(*a, **k):
         raise AssertionError("a saved controller was simulated again")

@@ -3,7 +3,6 @@ resampled, the cache, determinism, and one end-to-end build with the real MJX la
 the C engine, checked against the physics and each other. A stand-in labeller (pure JAX, no MJX) keeps the other builds fast; all its
 builds share one compiled step (same perception, physics and batch)."""
 import dataclasses
-import importlib.util
 import json
 import typing
 
@@ -231,7 +230,7 @@ def test_real_physics_end_to_end_mjx_and_c_engines(tmp_path, capsys):
     total = ds.y_train.size + ds.y_test.size
     assert agree >= 0.9 * total, (agree, total)  # 35 of 35 when written (boxes only: no oblique cylinders)
     assert 0 < ds.y_train.sum() + ds.y_test.sum() < total  # both labels occur: the agreement is not trivial
-    if importlib.util.find_spec("warp") is not None:  # MuJoCo Warp: its own model (impl in the hash), same rule
+    if ph.warp_installed():  # MuJoCo Warp: its own model (impl in the hash), same rule
         w_cfg = dataclasses.replace(cfg, engine="warp")
         assert w_cfg.physics.impl == "warp"
         dw = D.load_dataset(D.build_dataset(w_cfg, tmp_path, progress=False))
