@@ -97,6 +97,57 @@ def agreement(n: int, config: ph.PhysicsConfig, out: ph.Outcome, scenes, poses) 
             "compared_mjx_c": int(ok.sum()), "compared_slots_all": int(ok_all.sum())}
 
 
+def warp_step_breakdown(config: ph.PhysicsConfig, ep: ph.Episode, worlds: int, steps: int | None = None) -> dict:
+    """Where a MuJoCo Warp step's time goes: one episode's model (`episode_mjcf`, impl "warp") stepped
+    directly by mujoco_warp in `worlds` identical worlds, its controls applied, every stage timed by
+    mujoco_warp's own CUDA events (`EventTracer`). Milliseconds per step, summed over the episode, for
+    the step's stages and, one level down, theirs. GPU only (the events are CUDA's)."""
+    import mujoco
+    import warp as wp
+    from mujoco.mjx.third_party import mujoco_warp as mjw
+    from mujoco.mjx.third_party.mujoco_warp._src.warp_util import EventTracer
+    config = dataclasses.replace(config, impl="warp")
+    e = jax.tree.map(np.asarray, ep)
+    mj = mujoco.MjModel.from_xml_string(ph.episode_mjcf(e, config))
+    md = mujoco.MjData(mj)
+    md.qpos[:] = ph.initial_qpos(e, config, np)
+    mujoco.mj_forward(mj, md)
+    steps = steps or config.n_steps
+    m = mjw.put_model(mj)
+    d = mjw.put_data(mj, md, nworld=worlds, naconmax=worlds * config.warp_contacts, njmax=4 * config.warp_contacts)
+    ctrl = ph.controls(e, np.arange(steps) * config.timestep, config, np).T.astype(np.float32)   # (steps, nu)
+    ctrl = wp.array(np.repeat(ctrl[:, None], worlds, 1), dtype=float)                           # (steps, worlds, nu)
+    wp.copy(d.ctrl, ctrl[0])
+    mjw.step(m, d)  # compile and warm
+    wp.synchronize()
+    d = mjw.put_data(mj, md, nworld=worlds, naconmax=worlds * config.warp_contacts, njmax=4 * config.warp_contacts)
+    totals: dict = {}
+
+    def add(trace, prefix=""):
+        for name, (events, sub) in trace.items():
+            key = prefix + name
+            totals[key] = totals.get(key, 0.0) + float(sum(events))
+            if not prefix:
+                add(sub, name + "/")
+
+    t0 = time.perf_counter()
+    for i in range(steps):
+        with EventTracer() as tracer:
+            wp.copy(d.ctrl, ctrl[i])
+            mjw.step(m, d)
+            wp.synchronize()
+            add(tracer.trace())
+    wall = time.perf_counter() - t0
+    per_step = {k: v / steps for k, v in sorted(totals.items(), key=lambda kv: -kv[1])}
+    top = per_step.get("step", sum(v for k, v in per_step.items() if "/" not in k))
+    return {"worlds": worlds, "steps": steps, "contacts_all_worlds_last_step": int(d.nacon.numpy()[0]),
+            "ms_per_step": per_step, "share_of_step": {k: v / top for k, v in per_step.items() if top},
+            "wall_ms_per_step_traced": 1e3 * wall / steps,
+            "env_steps_per_s_traced": worlds * steps / wall,
+            "note": "one episode (the first of the batch that touched an object) copied into every world; "
+                    "mujoco_warp called directly, not through MJX-JAX, and synchronised after each step"}
+
+
 def main(args) -> int:
     impls = list(getattr(args, "impl", None) or ["jax"])
     info = device_info()
@@ -166,6 +217,14 @@ def main(args) -> int:
         cfg = dataclasses.replace(config, impl=impl)
         result["agreement"][impl] = agreement(min(n_agree, len(out.flagged)), cfg, out, scenes, poses)
         print(json.dumps({impl: result["agreement"][impl]}))
+        write_text_atomic(path, json.dumps(result, indent=1))
+    if on_gpu and "warp" in last:
+        out, _, eps, _ = last["warp"]
+        touched = np.flatnonzero(np.asarray(out.contact) & ~np.asarray(out.flagged))
+        first = int(touched[0]) if len(touched) else 0
+        result["warp_step_breakdown"] = warp_step_breakdown(config, jax.tree.map(lambda x: x[first], eps),
+                                                            len(eps.turn))
+        print(json.dumps(result["warp_step_breakdown"]))
         write_text_atomic(path, json.dumps(result, indent=1))
     if "jax" not in impls:
         print(f"wrote {path}")
