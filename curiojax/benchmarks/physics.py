@@ -1,8 +1,8 @@
 """`curiojax bench physics`: episodes/s and env-steps/s of the MJX labeller (`make_simulator`, K objects,
 one (room, pose, action) per episode) at several batch sizes, for each MJX implementation asked for
 (`--impl jax warp`: the same episodes, side by side, with the ratio and the label agreement to the first),
-the compile time, where a step's time goes
-(collision alone against the whole step), and the label statistics of the batch: traversable rate per
+the compile time, where a step's time goes (MJX-JAX: collision alone against the whole step; MuJoCo
+Warp, on a GPU: each stage of its step, `warp_step_breakdown`), and the label statistics of the batch: traversable rate per
 action, per kind of the object the robot touched first, and the share of flagged episodes.
 Writes results/bench/physics-<device>.json."""
 from __future__ import annotations
