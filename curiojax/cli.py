@@ -151,6 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk", type=int, default=None, help="with --compare: rooms run at once (default all)")
     p.add_argument("--scaling", choices=SCALINGS, default="none",
                    help="feature scaling of the trained classifiers, as [learn] scaling (default none)")
+    p.add_argument("--slots", type=int, nargs=3, default=None, metavar=("BOXES", "SPHERES", "CYLINDERS"),
+                   help="objects simulated per action (default 4 4 6); in dense clutter 8 8 12 leaves far fewer "
+                        "actions that run into unsimulated objects (see curiojax.control)")
     p.add_argument("--physics-impl", choices=("jax", "warp"), default="jax",
                    help="MJX implementation of the executed (and the oracle's) episodes; warp needs warp-lang")
     p.add_argument("--out", required=True, help="output folder")

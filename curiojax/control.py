@@ -25,8 +25,17 @@ The loop, one step (`make_wander`; a pure, jitted function of (classifiers, scen
    stays inside the walls and off every object (1 cm of contact tolerated, `WanderConfig.turn_tolerance`)
    at a third, two thirds and all of the turn; else the other side is tried; if both are blocked the robot
    stays where it is (`stuck`). Counted as `no_affordance` and `stuck` steps.
-5. **Flagged simulations** (`Outcome.flagged`: an implausible state) change nothing: robot and room stay
-   as they were, and the step is counted as `flagged` (not as a stall).
+5. **Objects left out of the episode.** An episode simulates only the K objects nearest the action's
+   corridor. Any object that starts within the robot's turning circle is forced into the slots first. After
+   the simulation, an object that was not simulated may overlap the robot's final footprint, or the final
+   footprint of an object the episode moved, by more than `WanderConfig.overlap_tolerance`. If so, it is
+   forced in and the action simulated again, at most `WanderConfig.resimulate` times (`missed_objects`).
+   Without this, a pushed sphere or a rolled cylinder ends up inside an object that was never simulated,
+   and the room holds interpenetrating objects from then on. A later episode that simulates both starts
+   centimetres deep and is flagged.
+6. **Flagged simulations** (`Outcome.flagged`: an implausible state) and actions that still run into
+   unsimulated objects after the last re-simulation change nothing: robot and room stay as they were.
+   Such a step is counted as `flagged` (not as a stall).
 
 A **stall** is an executed, unflagged action whose displacement along its heading is below
 `success_fraction` x the free-drive distance (`PhysicsConfig`): the robot was stopped by a contact.
@@ -210,13 +219,18 @@ class WanderConfig:
     """steps: actions per run. physics: the actions and their simulation. perception: the robot's scanner
     and features (its `scene` is unused: the room is an argument). push_threshold: an object moved more
     than this (m) in a step was pushed. turn_tolerance: overlap (m) a nothing-afforded kinematic turn
-    in place may have with an object or wall (the robot is often in contact after a stall)."""
+    in place may have with an object or wall (the robot is often in contact after a stall). resimulate:
+    the most re-simulations of an action with the objects it ran into unsimulated forced in;
+    overlap_tolerance: the overlap (m) of such an object with the robot's or a moved object's final
+    footprint that calls for one (see the module docstring, step 5)."""
 
     steps: int = 100
     physics: ph.PhysicsConfig = ph.PhysicsConfig()
     perception: PerceptionConfig = PerceptionConfig()
     push_threshold: float = 0.05
     turn_tolerance: float = 0.01
+    resimulate: int = 3
+    overlap_tolerance: float = 0.005
 
     def __post_init__(self):
         _check(isinstance(self.steps, int) and 1 <= self.steps <= 100_000, "steps", "an integer in [1, 100000]",
@@ -225,6 +239,9 @@ class WanderConfig:
         _check(isinstance(self.perception, PerceptionConfig), "perception", "a PerceptionConfig", self.perception)
         _check(0.0 < self.push_threshold <= 1.0, "push_threshold", "in (0, 1] m", self.push_threshold)
         _check(0.0 <= self.turn_tolerance <= 0.1, "turn_tolerance", "in [0, 0.1] m", self.turn_tolerance)
+        _check(isinstance(self.resimulate, int) and 0 <= self.resimulate <= 10, "resimulate",
+               "an integer in [0, 10]", self.resimulate)
+        _check(0.0 <= self.overlap_tolerance <= 0.05, "overlap_tolerance", "in [0, 0.05] m", self.overlap_tolerance)
 
     @property
     def n_actions(self) -> int:
@@ -308,6 +325,40 @@ def apply_outcome(scene: Scene, ep: ph.Episode, out: ph.Outcome) -> Scene:
     return dataclasses.replace(scene, xy=xy, yaw=yaw)
 
 
+def simulated_mask(n_slots: int, ep: ph.Episode) -> jax.Array:
+    """(N,) bool: the room's objects that the episode simulates (its active slots)."""
+    return jnp.zeros(n_slots, bool).at[jnp.where(ep.active, ep.index, n_slots)].set(True, mode="drop")
+
+
+def near_robot(scene: Scene, pose: jax.Array, margin: float = 0.02) -> jax.Array:
+    """(N,) bool: valid objects whose footprint comes within `margin` (m) of the circle the robot's
+    footprint sweeps when it turns in place at `pose`."""
+    robot = RobotConfig()
+    radius = 0.5 * math.hypot(robot.length, robot.width)
+    yaw, hx, hy, rho = sc.footprint(scene)
+    gap = sc.footprints_gap(pose[:2], 0.0, 0.0, 0.0, radius, scene.xy, yaw, hx, hy, rho)
+    return scene.valid & (gap < margin)
+
+
+def missed_objects(scene: Scene, ep: ph.Episode, out: ph.Outcome, tolerance: float) -> jax.Array:
+    """(N,) bool: valid objects the episode did not simulate that overlap, by more than `tolerance` (m),
+    the robot's final footprint or the final footprint of an object the episode moved. Every object
+    rests on the floor, so footprints decide."""
+    robot = RobotConfig()
+    simulated = simulated_mask(scene.n_slots, ep)
+    after = apply_outcome(scene, ep, out)
+    yaw, hx, hy, rho = sc.footprint(after)
+    pose = out.robot_pose
+    robot_gap = sc.footprints_gap(pose[:2], pose[2], 0.5 * robot.length, 0.5 * robot.width, 0.0,
+                                  after.xy, yaw, hx, hy, rho)
+    moved = simulated & (jnp.linalg.norm(after.xy - scene.xy, axis=-1) > 1e-3)
+    pair = lambda a: a[:, None]
+    gap = sc.footprints_gap(pair(after.xy), pair(yaw), pair(hx), pair(hy), pair(rho),
+                            after.xy[None], yaw[None], hx[None], hy[None], rho[None])      # (N, N)
+    hit_by_moved = jnp.any(moved[:, None] & (gap < -tolerance), axis=0)
+    return scene.valid & ~simulated & ((robot_gap < -tolerance) | hit_by_moved)
+
+
 # ----------------------------------------------------------------------------------------------
 # The loop
 
@@ -364,9 +415,25 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
     threshold = pc.success_fraction * pc.expected
     scanner, feat_cfg = config.perception.scanner, config.perception.features
 
+    def resimulated(scene, pose, angle, force, ep, out):
+        """(episode, outcome, objects still missed) after re-simulating with the missed objects forced in."""
+        def again(c):
+            i, force, ep, out, missed = c
+            force = force | missed
+            ep = ph.make_episode(scene, pose, angle, pc, force)
+            out = simulate(ep)
+            return i + 1, force, ep, out, missed_objects(scene, ep, out, config.overlap_tolerance)
+
+        first = (0, force, ep, out, missed_objects(scene, ep, out, config.overlap_tolerance))
+        # forcing helps only while some missed object is not forced yet (forced ones can overflow the slots)
+        _, _, ep, out, missed = jax.lax.while_loop(lambda c: (c[0] < config.resimulate) & jnp.any(c[4] & ~c[1]),
+                                                   again, first)
+        return ep, out, jnp.any(missed)
+
     def step(classifiers, carry, t, key):
         scene, pose = carry
         k_scan, k_tie, k_turn = jax.random.split(jax.random.fold_in(key, t), 3)
+        near = near_robot(scene, pose)
         order = priority_order(k_tie, angles_deg)
         if policy == "classifier":
             x = features(scan(scene, pose, k_scan, scanner), scanner, feat_cfg)
@@ -374,17 +441,18 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
         elif policy == "forward":
             afforded = jnp.arange(len(angles_deg)) == forward
         else:
-            eps = jax.vmap(ph.make_episode, in_axes=(None, None, 0, None))(scene, pose, angles, pc)
+            eps = jax.vmap(ph.make_episode, in_axes=(None, None, 0, None, None))(scene, pose, angles, pc, near)
             outs = jax.vmap(simulate)(eps)
             afforded = outs.traversable
         go, chosen = choose(afforded, order)
         if policy == "oracle":  # the chosen action's episode was simulated already
             ep, out = jax.tree.map(lambda a: a[chosen], (eps, outs))
         else:
-            ep = ph.make_episode(scene, pose, angles[chosen], pc)
+            ep = ph.make_episode(scene, pose, angles[chosen], pc, near)
             out = simulate(ep)
+        ep, out, missed = resimulated(scene, pose, angles[chosen], near, ep, out)
         turned_pose, turned = turn_in_place(scene, pose, k_turn, largest, config.turn_tolerance)
-        executed = go & ~out.flagged
+        executed = go & ~out.flagged & ~missed
         moved = apply_outcome(scene, ep, out)
         new_scene = jax.tree.map(lambda a, b: jnp.where(executed, a, b), moved, scene)
         new_pose = jnp.where(executed, out.robot_pose.astype(pose.dtype), jnp.where(go, pose, turned_pose))
@@ -392,7 +460,7 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
         travel = jnp.zeros(scene.n_slots).at[jnp.where(ep.active, ep.index, scene.n_slots)].set(
             out.object_travel, mode="drop")
         rec = dict(afforded=afforded, action=jnp.where(go, chosen, TURN_IN_PLACE).astype(jnp.int32),
-                   no_affordance=~go, stuck=~go & ~turned, flagged=go & out.flagged,
+                   no_affordance=~go, stuck=~go & ~turned, flagged=go & (out.flagged | missed),
                    stalled=executed & (out.displacement < threshold), contact=executed & out.contact,
                    first_kind=jnp.where(executed, out.first_kind, -1).astype(jnp.int32),
                    displacement=jnp.where(executed, out.displacement, 0.0),
@@ -707,7 +775,10 @@ def wander_command(args) -> int:
     if args.compare and args.classifiers:
         raise ConfigError("--compare trains both learned controllers from --dataset (or a small built one); "
                           "leave out --classifiers")
-    config = WanderConfig(steps=args.steps, physics=ph.PhysicsConfig(impl=args.physics_impl))
+    slots = tuple(args.slots) if args.slots else ph.PhysicsConfig().slots
+    # Warp's contact buffer: the default 64 per world for the default 14 simulated objects, scaled with them
+    physics = ph.PhysicsConfig(impl=args.physics_impl, slots=slots, warp_contacts=64 * math.ceil(sum(slots) / 14))
+    config = WanderConfig(steps=args.steps, physics=physics)
     if args.physics_impl == "warp":
         _check(ph.warp_installed(), "--physics-impl", f'"warp" with warp-lang installed ({ph.WARP_INSTALL}), or "jax"',
                args.physics_impl)
@@ -735,7 +806,7 @@ def wander_command(args) -> int:
     t_train = time.perf_counter() - t0
     dev = jax.devices()[0]
     meta = {"steps": args.steps, "seed": args.seed, "objects": args.objects, "room_size": args.room_size,
-            "physics_impl": args.physics_impl, "scaling": args.scaling,
+            "physics_impl": args.physics_impl, "slots": list(slots), "scaling": args.scaling,
             "classifiers": data_note, "training": info, "device": f"{dev.platform}: {dev.device_kind}",
             "train_s": round(t_train, 1)}
     if args.compare:
@@ -744,10 +815,9 @@ def wander_command(args) -> int:
         ctrl = {"curious": ("classifier", curious), "no curiosity, 400": ("classifier", plain),
                 "always forward": ("forward", None), "oracle": ("oracle", None)}
         t1 = time.perf_counter()
-        # The trajectories depend on the rooms (count, seed, objects, size), the steps, the physics and the
-        # classifiers, nothing else.
-        h = hashlib.sha256(json.dumps([args.rooms, args.steps, args.seed, args.objects, args.room_size,
-                                       args.physics_impl]).encode())
+        # The trajectories depend on the rooms (count, seed, objects, size), the wander's configuration (steps,
+        # physics, re-simulation) and the classifiers, nothing else.
+        h = hashlib.sha256(json.dumps([args.rooms, args.seed, args.objects, args.room_size, repr(config)]).encode())
         for leaf in jax.tree.leaves((curious, plain)):
             h.update(np.ascontiguousarray(leaf).tobytes())
         result = compare(config, ctrl, scenes, poses, keys, args.chunk, parts=out / "parts" / h.hexdigest()[:16])

@@ -302,14 +302,19 @@ def corridor_distance(scene: Scene, pose: jax.Array, heading: jax.Array, length:
     return jnp.where(scene.valid, dist, jnp.inf)
 
 
-def make_episode(scene: Scene, pose: jax.Array, angle: jax.Array, config: PhysicsConfig = PhysicsConfig()) -> Episode:
+def make_episode(scene: Scene, pose: jax.Array, angle: jax.Array, config: PhysicsConfig = PhysicsConfig(),
+                 force: jax.Array | None = None) -> Episode:
     """The episode of action `angle` (rad) from `pose` (x, y, yaw) in `scene`: per slot group, the objects
     nearest the corridor swept by the robot's centre (drive distance, the robot's half-length and the largest
-    object, which a pushed object can carry ahead of it). Pure."""
+    object, which a pushed object can carry ahead of it). force: (N,) bool, objects taken before every
+    other of their group (as many as the group's slots hold, nearest the corridor first), e.g. the ones a first simulation ran into
+    without simulating them. Pure."""
     heading = pose[2] + angle
     # a pushed object runs ahead of the robot's front face and can hit objects up to its own size further on
     reach = config.expected + 0.5 * RobotConfig().length + sc.SceneConfig().max_size
     gap = corridor_distance(scene, pose, heading, reach)
+    if force is not None:
+        gap = jnp.where(force & scene.valid, gap - 1e3, gap)   # first, and among themselves by the corridor
     group = kind_group(scene.kind)
     idx, active = [], []
     for g, n in enumerate(config.slots):

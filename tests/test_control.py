@@ -1,5 +1,5 @@
 """The wandering controller: priority order and tie-breaks, the nothing-afforded turn, the scene update
-after physics, a pushed sphere, the oracle around a box, vmap over rooms against single runs, the
+after physics, the objects an episode left out and ran into, a pushed sphere, the oracle around a box, vmap over rooms against single runs, the
 classifiers' file. MJX compiles dominate: one compiled wander function (the oracle over two rooms at
 once) serves every physics test, with a box and a sphere slot only (no cylinder meshes to compile)."""
 import dataclasses
@@ -117,6 +117,36 @@ def test_scene_update_writes_back_moved_objects():
     assert np.isclose(float(C.yaw_of(jnp.array([sc.LYING_CYLINDER]), q[None])[0]), 0.7, atol=1e-5)
     assert np.isclose(float(C.yaw_of(jnp.array([sc.BOX]), ph._quat_of(sc.rotation(lying)[0])[None])[0]), 0.0,
                       atol=1e-6)
+
+
+def test_objects_left_out_of_an_episode_are_found_and_forced_in():
+    """With one box slot, the box nearer the path is simulated and the other left out. An outcome that
+    moves the simulated box onto the other one, or leaves the robot on it, names the left-out box as
+    missed. Forced, that box takes the slot."""
+    near_box, far_box = (sc.BOX, [.2, .2, .2], 0.0, 0.0), (sc.BOX, [.2, .2, .2], 0.2, 0.45)
+    scene = room([near_box, far_box])
+    ep = ph.make_episode(scene, POSE, jnp.float32(0.0), CFG.physics)
+    assert bool(ep.active[0]) and int(ep.index[0]) == 0                    # the box on the path
+    tol = C.WanderConfig().overlap_tolerance
+
+    def outcome(box_xy, robot_pose):
+        return ph.Outcome(traversable=True, displacement=0.6, lateral=0.0, contact=True, first_kind=0,
+                          flagged=False, object_travel=jnp.zeros(2), robot_pose=jnp.asarray(robot_pose),
+                          object_pos=jnp.array([[*box_xy, 0.1], [9.0, 9.0, 9.0]]),
+                          object_quat=jnp.array([[1.0, 0, 0, 0], [1.0, 0, 0, 0]]), sim_time=2.8)
+
+    clear = C.missed_objects(scene, ep, outcome((0.2, 0.0), (-0.3, 0.0, 0.0)), tol)
+    pushed_into = C.missed_objects(scene, ep, outcome((0.2, 0.3), (-0.3, 0.0, 0.0)), tol)   # 5 cm deep
+    driven_into = C.missed_objects(scene, ep, outcome((0.0, 0.0), (0.2, 0.2, 0.0)), tol)
+    assert not clear.any()
+    np.testing.assert_array_equal(pushed_into, [False, True, False])
+    np.testing.assert_array_equal(driven_into, [False, True, False])
+    forced = ph.make_episode(scene, POSE, jnp.float32(0.0), CFG.physics, pushed_into)
+    assert bool(forced.active[0]) and int(forced.index[0]) == 1
+    np.testing.assert_array_equal(C.simulated_mask(scene.n_slots, forced), [False, True, False])
+    # the robot's turning circle reaches the box 5 cm ahead of its front face, not the one 0.45 m aside
+    np.testing.assert_array_equal(C.near_robot(room([(sc.BOX, [.2, .2, .2], -0.375 + 0.05 + 0.1, 0.0),
+                                                     far_box]), POSE), [True, False, False])
 
 
 def test_oracle_pushes_a_sphere_avoids_a_box_and_turns_when_boxed_in(runs):
