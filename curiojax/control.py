@@ -415,8 +415,9 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
     threshold = pc.success_fraction * pc.expected
     scanner, feat_cfg = config.perception.scanner, config.perception.features
 
-    def resimulated(scene, pose, angle, force, ep, out):
-        """(episode, outcome, objects still missed) after re-simulating with the missed objects forced in."""
+    def resimulated(scene, pose, angle, force, ep, out, go):
+        """(episode, outcome, objects still missed) after re-simulating with the missed objects forced in
+        (only for an action that is to be executed: go)."""
         def again(c):
             i, force, ep, out, missed = c
             force = force | missed
@@ -426,8 +427,8 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
 
         first = (0, force, ep, out, missed_objects(scene, ep, out, config.overlap_tolerance))
         # forcing helps only while some missed object is not forced yet (forced ones can overflow the slots)
-        _, _, ep, out, missed = jax.lax.while_loop(lambda c: (c[0] < config.resimulate) & jnp.any(c[4] & ~c[1]),
-                                                   again, first)
+        _, _, ep, out, missed = jax.lax.while_loop(
+            lambda c: go & (c[0] < config.resimulate) & jnp.any(c[4] & ~c[1]), again, first)
         return ep, out, jnp.any(missed)
 
     def step(classifiers, carry, t, key):
@@ -450,7 +451,7 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
         else:
             ep = ph.make_episode(scene, pose, angles[chosen], pc, near)
             out = simulate(ep)
-        ep, out, missed = resimulated(scene, pose, angles[chosen], near, ep, out)
+        ep, out, missed = resimulated(scene, pose, angles[chosen], near, ep, out, go)
         turned_pose, turned = turn_in_place(scene, pose, k_turn, largest, config.turn_tolerance)
         executed = go & ~out.flagged & ~missed
         moved = apply_outcome(scene, ep, out)
