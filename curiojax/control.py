@@ -371,8 +371,9 @@ class Trajectory:
     poses: (T + 1, 3) robot (x, y, yaw) before each step and at the end. object_xy: (T + 1, N, 2) and
     object_yaw: (T + 1, N): the room before each step and at the end. afforded: (T, A) bool the policy's
     answer per action. action: (T,) int32 executed action, TURN_IN_PLACE (-1) when nothing was afforded.
-    no_affordance, stuck (nothing afforded and no free side to turn to), flagged, stalled, contact: (T,)
-    bool. first_kind: (T,) int32 kind of the first object touched (-1 none). displacement: (T,) robot
+    no_affordance, stuck (nothing afforded and no free side to turn to), flagged, missed, stalled,
+    contact: (T,) bool; flagged: the chosen action was not executed, because physics flagged its episode
+    or because it still ran into objects left out of it after the last re-simulation (missed). first_kind: (T,) int32 kind of the first object touched (-1 none). displacement: (T,) robot
     travel along the action's heading (0 unless an action was executed). distance: (T,) robot (x, y)
     travel. pushed: (T, N) bool objects moved more than push_threshold in the step. valid: (N,) bool;
     kind: (N,) int32 the room's objects.
@@ -386,6 +387,7 @@ class Trajectory:
     no_affordance: jax.Array
     stuck: jax.Array
     flagged: jax.Array
+    missed: jax.Array
     stalled: jax.Array
     contact: jax.Array
     first_kind: jax.Array
@@ -461,7 +463,7 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
         travel = jnp.zeros(scene.n_slots).at[jnp.where(ep.active, ep.index, scene.n_slots)].set(
             out.object_travel, mode="drop")
         rec = dict(afforded=afforded, action=jnp.where(go, chosen, TURN_IN_PLACE).astype(jnp.int32),
-                   no_affordance=~go, stuck=~go & ~turned, flagged=go & (out.flagged | missed),
+                   no_affordance=~go, stuck=~go & ~turned, flagged=go & (out.flagged | missed), missed=go & missed,
                    stalled=executed & (out.displacement < threshold), contact=executed & out.contact,
                    first_kind=jnp.where(executed, out.first_kind, -1).astype(jnp.int32),
                    displacement=jnp.where(executed, out.displacement, 0.0),
@@ -479,7 +481,7 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
         return Trajectory(poses=cat(rec["pose"], pose_t), object_xy=cat(rec["xy"], scene_t.xy),
                           object_yaw=cat(rec["yaw"], scene_t.yaw), afforded=rec["afforded"], action=rec["action"],
                           no_affordance=rec["no_affordance"], stuck=rec["stuck"], flagged=rec["flagged"],
-                          stalled=rec["stalled"], contact=rec["contact"], first_kind=rec["first_kind"],
+                          missed=rec["missed"], stalled=rec["stalled"], contact=rec["contact"], first_kind=rec["first_kind"],
                           displacement=rec["displacement"], distance=rec["distance"], pushed=rec["pushed"],
                           valid=scene.valid, kind=scene.kind)
 
@@ -495,7 +497,7 @@ def metrics(traj: Trajectory, n_actions: int) -> dict:
     """The run's numbers as () or (K,) arrays (jnp; vmap adds a room axis). Counts are over the T steps.
 
     steps; distance (m, robot x-y travel in all) and distance_per_action; action_counts (A + 1,): per
-    action, then nothing-afforded turns in place; no_affordance, stuck, flagged; stalls and
+    action, then nothing-afforded turns in place; no_affordance, stuck, flagged (missed among them); stalls and
     stalls_per_100 (per 100 steps); stalls_against_objects (the robot touched an object it did not move)
     and its split stalls_by_kind (4,) by the first kind touched, stalls_against_walls; push_events (object
     pushes, summed over steps), pushed_by_kind (4,) of them by kind, objects_pushed (distinct objects
@@ -517,7 +519,7 @@ def metrics(traj: Trajectory, n_actions: int) -> dict:
     return dict(
         steps=jnp.full_like(stalls, T), distance=dist, distance_per_action=dist / T, action_counts=hist,
         no_affordance=jnp.sum(traj.no_affordance, -1), stuck=jnp.sum(traj.stuck, -1),
-        flagged=jnp.sum(traj.flagged, -1), stalls=stalls, stalls_per_100=100.0 * stalls / T,
+        flagged=jnp.sum(traj.flagged, -1), missed=jnp.sum(traj.missed, -1), stalls=stalls, stalls_per_100=100.0 * stalls / T,
         stalls_against_objects=jnp.sum(stall_obj, -1),
         stalls_by_kind=jnp.sum(stall_obj[..., None] & kind_hit, -2),
         stalls_against_walls=jnp.sum(traj.stalled & (traj.first_kind < 0), -1),
@@ -630,7 +632,7 @@ def compare(config: WanderConfig, controllers: dict, scenes: Scene, poses, keys,
                        "stalls_by_kind": dict(zip(sc.KIND_NAMES, m["stalls_by_kind"].sum(0).tolist())),
                        "objects_pushed_by_kind": dict(zip(sc.KIND_NAMES, m["objects_pushed_by_kind"].sum(0).tolist())),
                        "no_affordance": int(m["no_affordance"].sum()), "stuck": int(m["stuck"].sum()),
-                       "flagged": int(m["flagged"].sum()),
+                       "flagged": int(m["flagged"].sum()), "missed": int(m["missed"].sum()),
                        "action_counts": dict(zip([f"{a:+g} deg" for a in config.physics.angles_deg]
                                                  + ["turn in place"], m["action_counts"].sum(0).tolist()))}}
     return out
@@ -639,7 +641,7 @@ def compare(config: WanderConfig, controllers: dict, scenes: Scene, poses, keys,
 def compare_table(result: dict) -> str:
     """Markdown table of `compare`'s result: mean +- sd over rooms, then pooled."""
     rows = ["| controller | stalls / 100 actions | distance / action (m) | stalls on objects / 100 | "
-            "nothing afforded / 100 | objects pushed | pooled stalls / 100 | pooled m / action | flagged |",
+            "nothing afforded / 100 | objects pushed | pooled stalls / 100 | pooled m / action | flagged (missed) |",
             "|---|---|---|---|---|---|---|---|---|"]
     pm = lambda s: f"{s['mean']:.2f} ± {s['sd']:.2f}"
     for name, r in result.items():
@@ -647,7 +649,7 @@ def compare_table(result: dict) -> str:
         rows.append(f"| {name} | {pm(r['stalls_per_100'])} | {r['distance_per_action']['mean']:.3f} ± "
                     f"{r['distance_per_action']['sd']:.3f} | {pm(r['stalls_against_objects_per_100'])} | "
                     f"{pm(r['no_affordance_per_100'])} | {pm(r['objects_pushed'])} | {p['stalls_per_100']:.2f} | "
-                    f"{p['distance_per_action']:.3f} | {p['flagged']} |")
+                    f"{p['distance_per_action']:.3f} | {p['flagged']} ({p['missed']}) |")
     return "\n".join(rows) + "\n"
 
 

@@ -160,7 +160,7 @@ def test_oracle_pushes_a_sphere_avoids_a_box_and_turns_when_boxed_in(runs):
 
     t = runs["box"]
     assert not bool(t.afforded[0, 0])                                 # forward blocked by the box
-    assert int(t.action[0]) != 0 and not t.stalled.any() and not t.flagged.any()
+    assert int(t.action[0]) != 0 and not t.stalled.any() and not t.flagged.any() and not t.missed.any()
     assert np.allclose(t.object_xy[-1], t.object_xy[0], atol=0.02)    # the box was never pushed
     assert float(t.distance.sum()) > 0.5
 
@@ -180,7 +180,7 @@ def test_oracle_with_warp_physics_takes_the_same_actions(runs):
                        jnp.stack([KEY, jax.random.key(5)]))
     for r, name in enumerate(("sphere", "box")):
         want = runs[name]
-        for field in ("afforded", "action", "stalled", "pushed", "flagged"):
+        for field in ("afforded", "action", "stalled", "pushed", "flagged", "missed"):
             np.testing.assert_array_equal(getattr(traj, field)[r], getattr(want, field), err_msg=f"{name} {field}")
         np.testing.assert_allclose(traj.poses[r], want.poses, atol=0.02, err_msg=name)
 
