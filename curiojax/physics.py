@@ -307,8 +307,8 @@ def make_episode(scene: Scene, pose: jax.Array, angle: jax.Array, config: Physic
     """The episode of action `angle` (rad) from `pose` (x, y, yaw) in `scene`: per slot group, the objects
     nearest the corridor swept by the robot's centre (drive distance, the robot's half-length and the largest
     object, which a pushed object can carry ahead of it). force: (N,) bool, objects taken before every
-    other of their group (as many as the group's slots hold, nearest the corridor first), e.g. the ones a first simulation ran into
-    without simulating them. Pure."""
+    other of their group (as many as the group's slots hold, nearest the corridor first), e.g. the ones
+    a first simulation ran into without simulating them. Pure."""
     heading = pose[2] + angle
     # a pushed object runs ahead of the robot's front face and can hit objects up to its own size further on
     reach = config.expected + 0.5 * RobotConfig().length + sc.SceneConfig().max_size

@@ -2,8 +2,9 @@
 one (room, pose, action) per episode) at several batch sizes, for each MJX implementation asked for
 (`--impl jax warp`: the same episodes, side by side, with the ratio and the label agreement to the first),
 the compile time, where a step's time goes (MJX-JAX: collision alone against the whole step; MuJoCo
-Warp, on a GPU: each stage of its step, `warp_step_breakdown`), and the label statistics of the batch: traversable rate per
-action, per kind of the object the robot touched first, and the share of flagged episodes.
+Warp, on a GPU: each stage of its step, `warp_step_breakdown`), and the label statistics of the batch:
+traversable rate per action, per kind of the object the robot touched first, and the share of flagged
+episodes.
 Writes results/bench/physics-<device>.json."""
 from __future__ import annotations
 
@@ -100,8 +101,8 @@ def agreement(n: int, config: ph.PhysicsConfig, out: ph.Outcome, scenes, poses) 
 def warp_step_breakdown(config: ph.PhysicsConfig, ep: ph.Episode, worlds: int, steps: int | None = None) -> dict:
     """Where a MuJoCo Warp step's time goes: one episode's model (`episode_mjcf`, impl "warp") stepped
     directly by mujoco_warp in `worlds` identical worlds, its controls applied, every stage timed by
-    mujoco_warp's own CUDA events (`EventTracer`). Milliseconds per step, summed over the episode, for
-    the step's stages and, one level down, theirs. GPU only (the events are CUDA's)."""
+    mujoco_warp's own CUDA events (`EventTracer`). Milliseconds per step, averaged over the episode's
+    steps, for the step's stages and, one level down, theirs. GPU only (the events are CUDA's)."""
     import mujoco
     import warp as wp
     from mujoco.mjx.third_party import mujoco_warp as mjw
