@@ -316,10 +316,16 @@ def yaw_of(kind: jax.Array, quat: jax.Array) -> jax.Array:
     return jnp.where(kind == sc.SPHERE, 0.0, jnp.where(kind == sc.LYING_CYLINDER, yaw_z, yaw_x))
 
 
+def _room_index(ep: ph.Episode, n_slots: int) -> jax.Array:
+    """(K,) the room object of each episode slot; inactive slots get n_slots, which a scatter with
+    mode="drop" leaves out."""
+    return jnp.where(ep.active, ep.index, n_slots)
+
+
 def apply_outcome(scene: Scene, ep: ph.Episode, out: ph.Outcome) -> Scene:
     """The scene after an episode: each active slot's object (at scene slot ep.index) gets its final
     centre (x, y) and yaw. Inactive slots change nothing."""
-    idx = jnp.where(ep.active, ep.index, scene.n_slots)   # out of range: dropped by the scatter
+    idx = _room_index(ep, scene.n_slots)
     xy = scene.xy.at[idx].set(out.object_pos[:, :2].astype(scene.xy.dtype), mode="drop")
     yaw = scene.yaw.at[idx].set(yaw_of(ep.kind, out.object_quat).astype(scene.yaw.dtype), mode="drop")
     return dataclasses.replace(scene, xy=xy, yaw=yaw)
@@ -327,7 +333,7 @@ def apply_outcome(scene: Scene, ep: ph.Episode, out: ph.Outcome) -> Scene:
 
 def simulated_mask(n_slots: int, ep: ph.Episode) -> jax.Array:
     """(N,) bool: the room's objects that the episode simulates (its active slots)."""
-    return jnp.zeros(n_slots, bool).at[jnp.where(ep.active, ep.index, n_slots)].set(True, mode="drop")
+    return jnp.zeros(n_slots, bool).at[_room_index(ep, n_slots)].set(True, mode="drop")
 
 
 def near_robot(scene: Scene, pose: jax.Array, margin: float = 0.02) -> jax.Array:
@@ -373,10 +379,11 @@ class Trajectory:
     answer per action. action: (T,) int32 executed action, TURN_IN_PLACE (-1) when nothing was afforded.
     no_affordance, stuck (nothing afforded and no free side to turn to), flagged, missed, stalled,
     contact: (T,) bool; flagged: the chosen action was not executed, because physics flagged its episode
-    or because it still ran into objects left out of it after the last re-simulation (missed). first_kind: (T,) int32 kind of the first object touched (-1 none). displacement: (T,) robot
-    travel along the action's heading (0 unless an action was executed). distance: (T,) robot (x, y)
-    travel. pushed: (T, N) bool objects moved more than push_threshold in the step. valid: (N,) bool;
-    kind: (N,) int32 the room's objects.
+    or because it still ran into objects left out of it after the last re-simulation (missed).
+    first_kind: (T,) int32 kind of the first object touched (-1 none). displacement: (T,) robot travel
+    along the action's heading (0 unless an action was executed). distance: (T,) robot (x, y) travel.
+    pushed: (T, N) bool objects moved more than push_threshold in the step. valid: (N,) bool; kind: (N,)
+    int32 the room's objects.
     """
 
     poses: jax.Array
@@ -460,10 +467,10 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
         new_scene = jax.tree.map(lambda a, b: jnp.where(executed, a, b), moved, scene)
         new_pose = jnp.where(executed, out.robot_pose.astype(pose.dtype), jnp.where(go, pose, turned_pose))
         new_pose = new_pose.at[2].set(_wrap(new_pose[2]))
-        travel = jnp.zeros(scene.n_slots).at[jnp.where(ep.active, ep.index, scene.n_slots)].set(
-            out.object_travel, mode="drop")
+        travel = jnp.zeros(scene.n_slots).at[_room_index(ep, scene.n_slots)].set(out.object_travel, mode="drop")
         rec = dict(afforded=afforded, action=jnp.where(go, chosen, TURN_IN_PLACE).astype(jnp.int32),
-                   no_affordance=~go, stuck=~go & ~turned, flagged=go & (out.flagged | missed), missed=go & missed,
+                   no_affordance=~go, stuck=~go & ~turned, flagged=go & (out.flagged | missed),
+                   missed=go & missed,
                    stalled=executed & (out.displacement < threshold), contact=executed & out.contact,
                    first_kind=jnp.where(executed, out.first_kind, -1).astype(jnp.int32),
                    displacement=jnp.where(executed, out.displacement, 0.0),
@@ -481,7 +488,8 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
         return Trajectory(poses=cat(rec["pose"], pose_t), object_xy=cat(rec["xy"], scene_t.xy),
                           object_yaw=cat(rec["yaw"], scene_t.yaw), afforded=rec["afforded"], action=rec["action"],
                           no_affordance=rec["no_affordance"], stuck=rec["stuck"], flagged=rec["flagged"],
-                          missed=rec["missed"], stalled=rec["stalled"], contact=rec["contact"], first_kind=rec["first_kind"],
+                          missed=rec["missed"], stalled=rec["stalled"], contact=rec["contact"],
+                          first_kind=rec["first_kind"],
                           displacement=rec["displacement"], distance=rec["distance"], pushed=rec["pushed"],
                           valid=scene.valid, kind=scene.kind)
 
@@ -519,7 +527,8 @@ def metrics(traj: Trajectory, n_actions: int) -> dict:
     return dict(
         steps=jnp.full_like(stalls, T), distance=dist, distance_per_action=dist / T, action_counts=hist,
         no_affordance=jnp.sum(traj.no_affordance, -1), stuck=jnp.sum(traj.stuck, -1),
-        flagged=jnp.sum(traj.flagged, -1), missed=jnp.sum(traj.missed, -1), stalls=stalls, stalls_per_100=100.0 * stalls / T,
+        flagged=jnp.sum(traj.flagged, -1), missed=jnp.sum(traj.missed, -1), stalls=stalls,
+        stalls_per_100=100.0 * stalls / T,
         stalls_against_objects=jnp.sum(stall_obj, -1),
         stalls_by_kind=jnp.sum(stall_obj[..., None] & kind_hit, -2),
         stalls_against_walls=jnp.sum(traj.stalled & (traj.first_kind < 0), -1),

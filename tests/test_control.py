@@ -1,7 +1,8 @@
 """The wandering controller: priority order and tie-breaks, the nothing-afforded turn, the scene update
-after physics, the objects an episode left out and ran into, a pushed sphere, the oracle around a box, vmap over rooms against single runs, the
-classifiers' file. MJX compiles dominate: one compiled wander function (the oracle over two rooms at
-once) serves every physics test, with a box and a sphere slot only (no cylinder meshes to compile)."""
+after physics, the objects an episode left out and ran into, a pushed sphere, the oracle around a box,
+vmap over rooms against single runs, the classifiers' file. MJX compiles dominate: one compiled wander
+function (the oracle over two rooms at once) serves every physics test, with a box and a sphere slot
+only (no cylinder meshes to compile)."""
 import dataclasses
 import math
 

@@ -98,7 +98,8 @@ def agreement(n: int, config: ph.PhysicsConfig, out: ph.Outcome, scenes, poses) 
             "compared_mjx_c": int(ok.sum()), "compared_slots_all": int(ok_all.sum())}
 
 
-def warp_step_breakdown(config: ph.PhysicsConfig, ep: ph.Episode, worlds: int, steps: int | None = None) -> dict:
+def warp_step_breakdown(config: ph.PhysicsConfig, ep: ph.Episode, worlds: int,
+                        steps: int | None = None) -> dict:
     """Where a MuJoCo Warp step's time goes: one episode's model (`episode_mjcf`, impl "warp") stepped
     directly by mujoco_warp in `worlds` identical worlds, its controls applied, every stage timed by
     mujoco_warp's own CUDA events (`EventTracer`). Milliseconds per step, averaged over the episode's
@@ -115,13 +116,15 @@ def warp_step_breakdown(config: ph.PhysicsConfig, ep: ph.Episode, worlds: int, s
     mujoco.mj_forward(mj, md)
     steps = steps or config.n_steps
     m = mjw.put_model(mj)
-    d = mjw.put_data(mj, md, nworld=worlds, naconmax=worlds * config.warp_contacts, njmax=4 * config.warp_contacts)
+    fresh = lambda: mjw.put_data(mj, md, nworld=worlds, naconmax=worlds * config.warp_contacts,
+                                 njmax=4 * config.warp_contacts)
+    d = fresh()
     ctrl = ph.controls(e, np.arange(steps) * config.timestep, config, np).T.astype(np.float32)   # (steps, nu)
     ctrl = wp.array(np.repeat(ctrl[:, None], worlds, 1), dtype=float)                           # (steps, worlds, nu)
     wp.copy(d.ctrl, ctrl[0])
     mjw.step(m, d)  # compile and warm
     wp.synchronize()
-    d = mjw.put_data(mj, md, nworld=worlds, naconmax=worlds * config.warp_contacts, njmax=4 * config.warp_contacts)
+    d = fresh()  # the timed episode starts from the initial state again
     totals: dict = {}
 
     def add(trace, prefix=""):
