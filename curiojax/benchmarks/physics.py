@@ -53,6 +53,12 @@ def _timed(fn, arg, repeats):
     return (time.perf_counter() - t0) / repeats, out
 
 
+def _same(a, b) -> bool:
+    """Whether two outcomes of the same episodes are bitwise identical."""
+    return all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+               for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
 def label_stats(out: ph.Outcome, config: ph.PhysicsConfig) -> dict:
     """Traversable rate per action and per kind of the first object the robot touched, flagged share."""
     o = jax.tree.map(np.asarray, out)
@@ -174,7 +180,7 @@ def main(args) -> int:
             fn = jax.jit(jax.vmap(ph.make_simulator(cfg, worlds=b if impl == "warp" else None)))
             try:
                 t0 = time.perf_counter()
-                out = jax.block_until_ready(fn(eps))
+                first_out = jax.block_until_ready(fn(eps))
                 first = time.perf_counter() - t0
                 sec, out = _timed(fn, eps, repeats=1 if not on_gpu else 2)
             except Exception as e:  # out of device memory at this batch size: record and stop growing
@@ -184,7 +190,9 @@ def main(args) -> int:
             row = {"impl": impl, "batch": b, "seconds_per_batch": sec, "episodes_per_s": b / sec,
                    "env_steps_per_s": b * config.n_steps / sec, "first_call_s": first,
                    "flagged_share": float(np.asarray(out.flagged).mean()),
-                   "traversable_rate": float(np.asarray(out.traversable).mean())}
+                   "traversable_rate": float(np.asarray(out.traversable).mean()),
+                   # Warp appends contacts with atomics: on a GPU their order, hence the sums, may vary
+                   "repeat_bitwise_identical": _same(first_out, out)}
             if impl != impls[0] and impls[0] in last and len(last[impls[0]][2].turn) == b:
                 ref = last[impls[0]][0]
                 row[f"ratio_to_{impls[0]}"] = last[impls[0]][3] / sec
