@@ -4,7 +4,7 @@ one (room, pose, action) per episode) at several batch sizes, for each MJX imple
 the compile time, where a step's time goes (MJX-JAX: collision alone against the whole step; MuJoCo
 Warp, on a GPU: each stage of its step, `warp_step_breakdown`), and the label statistics of the batch:
 traversable rate per action, per kind of the object the robot touched first, and the share of flagged
-episodes.
+episodes. Each row also says whether a repeat call on the same episodes gave bitwise the same outcome.
 Writes results/bench/physics-<device>.json."""
 from __future__ import annotations
 
