@@ -30,12 +30,18 @@ The loop, one step (`make_wander`; a pure, jitted function of (classifiers, scen
    the simulation, an object that was not simulated may overlap the robot's final footprint, or the final
    footprint of an object the episode moved, by more than `WanderConfig.overlap_tolerance`. If so, it is
    forced in and the action simulated again, at most `WanderConfig.resimulate` times (`missed_objects`).
+   The objects a simulation moved stay forced too (`moved_objects`), so that a forced object cannot
+   evict one that was pushed. When the forced objects of one kind group outnumber its slots
+   (`overflows`), no episode can hold them all and re-simulating stops there: the step is missed, and
+   counted as an `overflow`.
    Without this, a pushed sphere or a rolled cylinder ends up inside an object that was never simulated,
    and the room holds interpenetrating objects from then on. A later episode that simulates both starts
    centimetres deep and is flagged.
 6. **Flagged simulations** (`Outcome.flagged`: an implausible state) and actions that still run into
    unsimulated objects after the last re-simulation change nothing: robot and room stay as they were.
-   Such a step is counted as `flagged` (not as a stall).
+   Such a step is counted as `flagged` (not as a stall). The failed action is not chosen again from that
+   unchanged state: the next step takes the next afforded action in priority order, or turns in place
+   when none is left, instead of repeating the same simulation.
 
 A **stall** is an executed, unflagged action whose displacement along its heading is below
 `success_fraction` x the free-drive distance (`PhysicsConfig`): the robot was stopped by a contact.
@@ -81,6 +87,8 @@ POLICIES = ("classifier", "forward", "oracle")
 CLASSIFIERS_FILE = "classifiers.npz"
 CLASSIFIERS_FORMAT = "curiojax-classifiers/1"
 TURN_IN_PLACE = -1  # Trajectory.action of a nothing-afforded step
+# bumped whenever the loop changes what a run does, so that `compare` never resumes an older run's parts
+WANDER_VERSION = 2
 
 
 # ----------------------------------------------------------------------------------------------
@@ -346,10 +354,20 @@ def near_robot(scene: Scene, pose: jax.Array, margin: float = 0.02) -> jax.Array
     return scene.valid & (gap < margin)
 
 
+def moved_objects(scene: Scene, ep: ph.Episode, out: ph.Outcome, threshold: float = 1e-3) -> jax.Array:
+    """(N,) bool: the room's objects that the episode simulated and moved more than `threshold` (m) on
+    the floor."""
+    travel = jnp.zeros(scene.n_slots).at[_room_index(ep, scene.n_slots)].set(
+        jnp.linalg.norm(out.object_pos[:, :2] - ep.pos[:, :2], axis=-1), mode="drop")
+    return simulated_mask(scene.n_slots, ep) & (travel > threshold)
+
+
 def missed_objects(scene: Scene, ep: ph.Episode, out: ph.Outcome, tolerance: float) -> jax.Array:
     """(N,) bool: valid objects the episode did not simulate that overlap, by more than `tolerance` (m),
-    the robot's final footprint or the final footprint of an object the episode moved. Every object
-    rests on the floor, so footprints decide."""
+    the robot's final footprint, or the final footprint of an object the episode moved by more than
+    `tolerance` deeper than that object's footprint overlapped it at the start. Every object rests on the
+    floor, so footprints decide; the growth matters for round objects, whose footprints overlap while
+    they touch (two spheres of radii r1 and r2 by (sqrt(r1) - sqrt(r2))^2, up to 5 cm)."""
     robot = RobotConfig()
     simulated = simulated_mask(scene.n_slots, ep)
     after = apply_outcome(scene, ep, out)
@@ -357,12 +375,25 @@ def missed_objects(scene: Scene, ep: ph.Episode, out: ph.Outcome, tolerance: flo
     pose = out.robot_pose
     robot_gap = sc.footprints_gap(pose[:2], pose[2], 0.5 * robot.length, 0.5 * robot.width, 0.0,
                                   after.xy, yaw, hx, hy, rho)
-    moved = simulated & (jnp.linalg.norm(after.xy - scene.xy, axis=-1) > 1e-3)
+    moved = moved_objects(scene, ep, out)
     pair = lambda a: a[:, None]
-    gap = sc.footprints_gap(pair(after.xy), pair(yaw), pair(hx), pair(hy), pair(rho),
-                            after.xy[None], yaw[None], hx[None], hy[None], rho[None])      # (N, N)
-    hit_by_moved = jnp.any(moved[:, None] & (gap < -tolerance), axis=0)
+
+    def gaps(s, fp):
+        y, x, h, r = fp
+        return sc.footprints_gap(pair(s.xy), pair(y), pair(x), pair(h), pair(r),
+                                 s.xy[None], y[None], x[None], h[None], r[None])      # (N, N)
+    before, now = gaps(scene, sc.footprint(scene)), gaps(after, (yaw, hx, hy, rho))
+    deeper = (now < -tolerance) & (now < jnp.minimum(before, 0.0) - tolerance)
+    hit_by_moved = jnp.any(moved[:, None] & deeper, axis=0)
     return scene.valid & ~simulated & ((robot_gap < -tolerance) | hit_by_moved)
+
+
+def overflows(scene: Scene, force: jax.Array, slots) -> jax.Array:
+    """() bool: some kind group has more forced valid objects than `slots` (its `PhysicsConfig.slots`)
+    holds, so that no episode can simulate them all."""
+    group = ph.kind_group(scene.kind)
+    counts = jnp.sum((force & scene.valid)[:, None] & (group[:, None] == jnp.arange(3)), axis=0)
+    return jnp.any(counts > jnp.asarray(slots))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -378,8 +409,9 @@ class Trajectory:
     object_yaw: (T + 1, N): the room before each step and at the end. afforded: (T, A) bool the policy's
     answer per action. action: (T,) int32 executed action, TURN_IN_PLACE (-1) when nothing was afforded.
     no_affordance, stuck (nothing afforded and no free side to turn to), flagged, missed, stalled,
-    contact: (T,) bool; flagged: the chosen action was not executed, because physics flagged its episode
-    or because it still ran into objects left out of it after the last re-simulation (missed).
+    overflow, contact: (T,) bool; flagged: the chosen action was not executed, because physics flagged its
+    episode or because it still ran into objects left out of it after the last re-simulation (missed);
+    overflow: missed because one kind's objects to simulate outnumbered its slots.
     first_kind: (T,) int32 kind of the first object touched (-1 none). displacement: (T,) robot travel
     along the action's heading (0 unless an action was executed). distance: (T,) robot (x, y) travel.
     pushed: (T, N) bool objects moved more than push_threshold in the step. valid: (N,) bool; kind: (N,)
@@ -395,6 +427,7 @@ class Trajectory:
     stuck: jax.Array
     flagged: jax.Array
     missed: jax.Array
+    overflow: jax.Array
     stalled: jax.Array
     contact: jax.Array
     first_kind: jax.Array
@@ -425,23 +458,27 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
     scanner, feat_cfg = config.perception.scanner, config.perception.features
 
     def resimulated(scene, pose, angle, force, ep, out, go):
-        """(episode, outcome, objects still missed) after re-simulating with the missed objects forced in
-        (only for an action that is to be executed: go)."""
-        def again(c):
-            i, force, ep, out, missed = c
-            force = force | missed
-            ep = ph.make_episode(scene, pose, angle, pc, force)
-            out = simulate(ep)
-            return i + 1, force, ep, out, missed_objects(scene, ep, out, config.overlap_tolerance)
+        """(episode, outcome, objects still missed, overflow) after re-simulating with the missed objects
+        forced in (only for an action that is to be executed: go). The objects a simulation moved stay
+        forced, so that forcing new ones cannot evict them; once a kind's forced objects outnumber its
+        slots, no episode holds them all and the loop stops there (overflow)."""
+        def check(i, force, ep, out):
+            missed = missed_objects(scene, ep, out, config.overlap_tolerance)
+            wanted = force | missed | moved_objects(scene, ep, out)
+            return i, wanted, ep, out, missed, overflows(scene, wanted, pc.slots)
 
-        first = (0, force, ep, out, missed_objects(scene, ep, out, config.overlap_tolerance))
-        # forcing helps only while some missed object is not forced yet (forced ones can overflow the slots)
-        _, _, ep, out, missed = jax.lax.while_loop(
-            lambda c: go & (c[0] < config.resimulate) & jnp.any(c[4] & ~c[1]), again, first)
-        return ep, out, jnp.any(missed)
+        def again(c):
+            i, force, _, _, _, _ = c
+            ep = ph.make_episode(scene, pose, angle, pc, force)
+            return check(i + 1, force, ep, simulate(ep))
+
+        _, _, ep, out, missed, overflow = jax.lax.while_loop(
+            lambda c: go & (c[0] < config.resimulate) & jnp.any(c[4]) & ~c[5], again, check(0, force, ep, out))
+        missed = jnp.any(missed)
+        return ep, out, missed, missed & overflow
 
     def step(classifiers, carry, t, key):
-        scene, pose = carry
+        scene, pose, failed = carry
         k_scan, k_tie, k_turn = jax.random.split(jax.random.fold_in(key, t), 3)
         near = near_robot(scene, pose)
         order = priority_order(k_tie, angles_deg)
@@ -454,41 +491,45 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
             eps = jax.vmap(ph.make_episode, in_axes=(None, None, 0, None, None))(scene, pose, angles, pc, near)
             outs = jax.vmap(simulate)(eps)
             afforded = outs.traversable
-        go, chosen = choose(afforded, order)
+        # an action that could not be executed from this very state is not tried again from it
+        go, chosen = choose(afforded & ~failed, order)
         if policy == "oracle":  # the chosen action's episode was simulated already
             ep, out = jax.tree.map(lambda a: a[chosen], (eps, outs))
         else:
             ep = ph.make_episode(scene, pose, angles[chosen], pc, near)
             out = simulate(ep)
-        ep, out, missed = resimulated(scene, pose, angles[chosen], near, ep, out, go)
+        ep, out, missed, overflow = resimulated(scene, pose, angles[chosen], near, ep, out, go)
         turned_pose, turned = turn_in_place(scene, pose, k_turn, largest, config.turn_tolerance)
         executed = go & ~out.flagged & ~missed
         moved = apply_outcome(scene, ep, out)
         new_scene = jax.tree.map(lambda a, b: jnp.where(executed, a, b), moved, scene)
         new_pose = jnp.where(executed, out.robot_pose.astype(pose.dtype), jnp.where(go, pose, turned_pose))
         new_pose = new_pose.at[2].set(_wrap(new_pose[2]))
+        unchanged = go & ~executed
+        new_failed = jnp.where(unchanged, failed | (jnp.arange(len(angles_deg)) == chosen), False)
         travel = jnp.zeros(scene.n_slots).at[_room_index(ep, scene.n_slots)].set(out.object_travel, mode="drop")
         rec = dict(afforded=afforded, action=jnp.where(go, chosen, TURN_IN_PLACE).astype(jnp.int32),
-                   no_affordance=~go, stuck=~go & ~turned, flagged=go & (out.flagged | missed),
-                   missed=go & missed,
+                   no_affordance=~go, stuck=~go & ~turned, flagged=unchanged,
+                   missed=go & missed, overflow=go & overflow,
                    stalled=executed & (out.displacement < threshold), contact=executed & out.contact,
                    first_kind=jnp.where(executed, out.first_kind, -1).astype(jnp.int32),
                    displacement=jnp.where(executed, out.displacement, 0.0),
                    distance=jnp.linalg.norm(new_pose[:2] - pose[:2]),
                    pushed=executed & (travel > config.push_threshold),
                    pose=pose, xy=scene.xy, yaw=scene.yaw)
-        return (new_scene, new_pose), rec
+        return (new_scene, new_pose, new_failed), rec
 
     @jax.jit
     def wander(classifiers: Classifiers | None, scene: Scene, pose: jax.Array, key: jax.Array) -> Trajectory:
         pose = jnp.asarray(pose, jnp.float32)
-        (scene_t, pose_t), rec = jax.lax.scan(lambda c, t: step(classifiers, c, t, key), (scene, pose),
-                                              jnp.arange(config.steps))
+        start = (scene, pose, jnp.zeros(len(angles_deg), bool))
+        (scene_t, pose_t, _), rec = jax.lax.scan(lambda c, t: step(classifiers, c, t, key), start,
+                                                 jnp.arange(config.steps))
         cat = lambda seq, last: jnp.concatenate([seq, last[None]], 0)
         return Trajectory(poses=cat(rec["pose"], pose_t), object_xy=cat(rec["xy"], scene_t.xy),
                           object_yaw=cat(rec["yaw"], scene_t.yaw), afforded=rec["afforded"], action=rec["action"],
                           no_affordance=rec["no_affordance"], stuck=rec["stuck"], flagged=rec["flagged"],
-                          missed=rec["missed"], stalled=rec["stalled"], contact=rec["contact"],
+                          missed=rec["missed"], overflow=rec["overflow"], stalled=rec["stalled"], contact=rec["contact"],
                           first_kind=rec["first_kind"],
                           displacement=rec["displacement"], distance=rec["distance"], pushed=rec["pushed"],
                           valid=scene.valid, kind=scene.kind)
@@ -505,7 +546,8 @@ def metrics(traj: Trajectory, n_actions: int) -> dict:
     """The run's numbers as () or (K,) arrays (jnp; vmap adds a room axis). Counts are over the T steps.
 
     steps; distance (m, robot x-y travel in all) and distance_per_action; action_counts (A + 1,): per
-    action, then nothing-afforded turns in place; no_affordance, stuck, flagged (missed among them); stalls and
+    action, then nothing-afforded turns in place; no_affordance, stuck, flagged (missed among them, and
+    overflow among those); stalls and
     stalls_per_100 (per 100 steps); stalls_against_objects (the robot touched an object it did not move)
     and its split stalls_by_kind (4,) by the first kind touched, stalls_against_walls; push_events (object
     pushes, summed over steps), pushed_by_kind (4,) of them by kind, objects_pushed (distinct objects
@@ -527,7 +569,8 @@ def metrics(traj: Trajectory, n_actions: int) -> dict:
     return dict(
         steps=jnp.full_like(stalls, T), distance=dist, distance_per_action=dist / T, action_counts=hist,
         no_affordance=jnp.sum(traj.no_affordance, -1), stuck=jnp.sum(traj.stuck, -1),
-        flagged=jnp.sum(traj.flagged, -1), missed=jnp.sum(traj.missed, -1), stalls=stalls,
+        flagged=jnp.sum(traj.flagged, -1), missed=jnp.sum(traj.missed, -1), overflow=jnp.sum(traj.overflow, -1),
+        stalls=stalls,
         stalls_per_100=100.0 * stalls / T,
         stalls_against_objects=jnp.sum(stall_obj, -1),
         stalls_by_kind=jnp.sum(stall_obj[..., None] & kind_hit, -2),
@@ -642,6 +685,7 @@ def compare(config: WanderConfig, controllers: dict, scenes: Scene, poses, keys,
                        "objects_pushed_by_kind": dict(zip(sc.KIND_NAMES, m["objects_pushed_by_kind"].sum(0).tolist())),
                        "no_affordance": int(m["no_affordance"].sum()), "stuck": int(m["stuck"].sum()),
                        "flagged": int(m["flagged"].sum()), "missed": int(m["missed"].sum()),
+                       "overflow": int(m["overflow"].sum()),
                        "action_counts": dict(zip([f"{a:+g} deg" for a in config.physics.angles_deg]
                                                  + ["turn in place"], m["action_counts"].sum(0).tolist()))}}
     return out
@@ -650,7 +694,8 @@ def compare(config: WanderConfig, controllers: dict, scenes: Scene, poses, keys,
 def compare_table(result: dict) -> str:
     """Markdown table of `compare`'s result: mean +- sd over rooms, then pooled."""
     rows = ["| controller | stalls / 100 actions | distance / action (m) | stalls on objects / 100 | "
-            "nothing afforded / 100 | objects pushed | pooled stalls / 100 | pooled m / action | flagged (missed) |",
+            "nothing afforded / 100 | objects pushed | pooled stalls / 100 | pooled m / action | "
+            "flagged (missed, overflow) |",
             "|---|---|---|---|---|---|---|---|---|"]
     pm = lambda s: f"{s['mean']:.2f} ± {s['sd']:.2f}"
     for name, r in result.items():
@@ -658,7 +703,7 @@ def compare_table(result: dict) -> str:
         rows.append(f"| {name} | {pm(r['stalls_per_100'])} | {r['distance_per_action']['mean']:.3f} ± "
                     f"{r['distance_per_action']['sd']:.3f} | {pm(r['stalls_against_objects_per_100'])} | "
                     f"{pm(r['no_affordance_per_100'])} | {pm(r['objects_pushed'])} | {p['stalls_per_100']:.2f} | "
-                    f"{p['distance_per_action']:.3f} | {p['flagged']} ({p['missed']}) |")
+                    f"{p['distance_per_action']:.3f} | {p['flagged']} ({p['missed']}, {p['overflow']}) |")
     return "\n".join(rows) + "\n"
 
 
@@ -828,8 +873,9 @@ def wander_command(args) -> int:
                 "always forward": ("forward", None), "oracle": ("oracle", None)}
         t1 = time.perf_counter()
         # The trajectories depend on the rooms (count, seed, objects, size), the wander's configuration (steps,
-        # physics, re-simulation) and the classifiers, nothing else.
-        h = hashlib.sha256(json.dumps([args.rooms, args.seed, args.objects, args.room_size, repr(config)]).encode())
+        # physics, re-simulation), the classifiers and the loop's version, nothing else.
+        h = hashlib.sha256(json.dumps([WANDER_VERSION, args.rooms, args.seed, args.objects, args.room_size,
+                                       repr(config)]).encode())
         for leaf in jax.tree.leaves((curious, plain)):
             h.update(np.ascontiguousarray(leaf).tobytes())
         result = compare(config, ctrl, scenes, poses, keys, args.chunk, parts=out / "parts" / h.hexdigest()[:16])

@@ -1,5 +1,6 @@
 """The wandering controller: priority order and tie-breaks, the nothing-afforded turn, the scene update
-after physics, the objects an episode left out and ran into, a pushed sphere, the oracle around a box,
+after physics, the objects an episode left out and ran into (touching round objects, slot overflow, the
+failed action not retried), a pushed sphere, the oracle around a box,
 vmap over rooms against single runs, the classifiers' file. MJX compiles dominate: one compiled wander
 function (the oracle over two rooms at once) serves every physics test, with a box and a sphere slot
 only (no cylinder meshes to compile)."""
@@ -40,6 +41,9 @@ BOX_AHEAD = room([(sc.BOX, [.3, .3, .3], -0.375 + 0.05 + 0.15, 0.0)])
 BOXED_IN = room([(sc.BOX, [.3, .6, .3], -0.375 + 0.005 + 0.15, 0.0),
                  (sc.BOX, [.5, .2, .3], -0.6, 0.165 + 0.005 + 0.1),
                  (sc.BOX, [.5, .2, .3], -0.6, -0.165 - 0.005 - 0.1)])
+# two spheres in line ahead: the near one (in the robot's turning circle, so forced) is pushed into the far
+# one, and the single sphere slot cannot hold both
+IN_LINE = room([(sc.SPHERE, [.24] * 3, -0.375 + 0.05 + 0.12, 0.0), (sc.SPHERE, [.24] * 3, 0.055, 0.0)])
 KEY = jax.random.key(3)
 
 
@@ -61,8 +65,10 @@ def runs(oracle_rooms):
     k1, k2 = KEY, jax.random.key(5)
     first = jax.tree.map(np.asarray, oracle_rooms((SPHERE_AHEAD, BOX_AHEAD), (k1, k2)))
     second = jax.tree.map(np.asarray, oracle_rooms((BOXED_IN, SPHERE_AHEAD), (k2, k1)))
+    third = jax.tree.map(np.asarray, oracle_rooms((IN_LINE, BOX_AHEAD), (k1, k2)))
     one = lambda t, r: jax.tree.map(lambda a: a[r], t)
-    return {"sphere": one(first, 0), "box": one(first, 1), "boxed_in": one(second, 0), "sphere_again": one(second, 1)}
+    return {"sphere": one(first, 0), "box": one(first, 1), "boxed_in": one(second, 0), "sphere_again": one(second, 1),
+            "in_line": one(third, 0)}
 
 
 def test_priority_order_and_tie_breaks():
@@ -150,6 +156,46 @@ def test_objects_left_out_of_an_episode_are_found_and_forced_in():
                                                      far_box]), POSE), [True, False, False])
 
 
+def test_touching_round_objects_and_slot_overflow():
+    """Two touching spheres of radii 0.05 and 0.2 m: their floor footprints overlap by
+    (sqrt(0.2) - sqrt(0.05))^2 = 5 cm from the start. The simulated small one moving 1 cm along the big
+    one is no miss; 2 cm into it is. Forcing both spheres overflows the one sphere slot."""
+    small, big = (sc.SPHERE, [.1] * 3, 0.0, 0.0), (sc.SPHERE, [.4] * 3, 0.0, 2 * math.sqrt(0.05 * 0.2))
+    scene = room([small, big])
+    ep = ph.make_episode(scene, POSE, jnp.float32(0.0), CFG.physics)
+    assert bool(ep.active[1]) and int(ep.index[1]) == 0                    # the sphere slot holds the small one
+    tol = C.WanderConfig().overlap_tolerance
+
+    def outcome(xy):
+        return ph.Outcome(traversable=True, displacement=0.6, lateral=0.0, contact=True, first_kind=1,
+                          flagged=False, object_travel=jnp.zeros(2), robot_pose=POSE,
+                          object_pos=jnp.array([[9.0, 9.0, 9.0], [*xy, 0.05]]),
+                          object_quat=jnp.array([[1.0, 0, 0, 0], [1.0, 0, 0, 0]]), sim_time=2.8)
+
+    along, into = outcome((0.01, 0.0)), outcome((0.0, 0.02))
+    np.testing.assert_array_equal(C.moved_objects(scene, ep, along), [True, False, False])
+    assert not C.missed_objects(scene, ep, along, tol).any()
+    np.testing.assert_array_equal(C.missed_objects(scene, ep, into, tol), [False, True, False])
+    slots = CFG.physics.slots
+    assert bool(C.overflows(scene, jnp.array([True, True, False]), slots))
+    assert not bool(C.overflows(scene, jnp.array([True, False, True]), slots))   # slot 2 is an invalid pad
+    assert not bool(C.overflows(room([small, (sc.BOX, [.2] * 3, 0.5, 0.0)]), jnp.ones(3, bool), slots))
+
+
+def test_an_overflowing_action_is_not_executed_nor_tried_again(runs):
+    """Forward pushes the near sphere into the far one, which no episode of one sphere slot can hold
+    with it: the step is missed (overflow) and changes nothing, and the next step, from the same state,
+    takes another action."""
+    t = runs["in_line"]
+    assert int(t.action[0]) == 0 and bool(t.afforded[0, 0])
+    assert bool(t.missed[0]) and bool(t.overflow[0]) and bool(t.flagged[0]) and not bool(t.stalled[0])
+    np.testing.assert_array_equal(t.poses[1], t.poses[0])
+    np.testing.assert_array_equal(t.object_xy[1], t.object_xy[0])
+    assert int(t.action[1]) != 0
+    m = C.metrics(jax.tree.map(jnp.asarray, t), CFG.n_actions)
+    assert int(m["overflow"]) >= 1 and int(m["missed"]) >= int(m["overflow"])
+
+
 def test_oracle_pushes_a_sphere_avoids_a_box_and_turns_when_boxed_in(runs):
     t = runs["sphere"]
     assert int(t.action[0]) == 0 and bool(t.afforded[0, 0])           # forward is traversable: the sphere rolls
@@ -181,7 +227,7 @@ def test_oracle_with_warp_physics_takes_the_same_actions(runs):
                        jnp.stack([KEY, jax.random.key(5)]))
     for r, name in enumerate(("sphere", "box")):
         want = runs[name]
-        for field in ("afforded", "action", "stalled", "pushed", "flagged", "missed"):
+        for field in ("afforded", "action", "stalled", "pushed", "flagged", "missed", "overflow"):
             np.testing.assert_array_equal(getattr(traj, field)[r], getattr(want, field), err_msg=f"{name} {field}")
         np.testing.assert_allclose(traj.poses[r], want.poses, atol=0.02, err_msg=name)
 
