@@ -40,8 +40,9 @@ The loop, one step (`make_wander`; a pure, jitted function of (classifiers, scen
 6. **Flagged simulations** (`Outcome.flagged`: an implausible state) and actions that still run into
    unsimulated objects after the last re-simulation change nothing: robot and room stay as they were.
    Such a step is counted as `flagged` (not as a stall). The failed action is not chosen again from that
-   unchanged state: the next step takes the next afforded action in priority order, or turns in place
-   when none is left, instead of repeating the same simulation.
+   unchanged state (`failed_from_state`, remembered until the robot or the room changes): the next step
+   takes the next afforded action in priority order, or turns in place when none is left, instead of
+   repeating the same simulation.
 
 A **stall** is an executed, unflagged action whose displacement along its heading is below
 `success_fraction` x the free-drive distance (`PhysicsConfig`): the robot was stopped by a contact.
@@ -88,7 +89,7 @@ CLASSIFIERS_FILE = "classifiers.npz"
 CLASSIFIERS_FORMAT = "curiojax-classifiers/1"
 TURN_IN_PLACE = -1  # Trajectory.action of a nothing-afforded step
 # bumped whenever the loop changes what a run does, so that `compare` never resumes an older run's parts
-WANDER_VERSION = 2
+WANDER_VERSION = 3
 
 
 # ----------------------------------------------------------------------------------------------
@@ -279,6 +280,16 @@ def choose(afforded: jax.Array, order: jax.Array) -> tuple[jax.Array, jax.Array]
     none is afforded). afforded: (A,) bool; order: (A,) int32."""
     ok = afforded[order]
     return jnp.any(ok), order[jnp.argmax(ok)]
+
+
+def failed_from_state(failed: jax.Array, go: jax.Array, chosen: jax.Array, executed: jax.Array,
+                      turned: jax.Array) -> jax.Array:
+    """(A,) bool: the actions that failed (were chosen and not executed) from the state the next step
+    starts in. The step's chosen action joins them when it was not executed; they are forgotten once the
+    state changed: an executed action, or a turn in place on a nothing-afforded step (go False, turned)."""
+    changed = executed | (~go & turned)
+    tried = go & ~executed & (jnp.arange(failed.shape[-1]) == chosen)
+    return jnp.where(changed, False, failed | tried)
 
 
 def _footprint_free(scene: Scene, pose: jax.Array, tolerance: float) -> jax.Array:
@@ -506,7 +517,7 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
         new_pose = jnp.where(executed, out.robot_pose.astype(pose.dtype), jnp.where(go, pose, turned_pose))
         new_pose = new_pose.at[2].set(_wrap(new_pose[2]))
         unchanged = go & ~executed
-        new_failed = jnp.where(unchanged, failed | (jnp.arange(len(angles_deg)) == chosen), False)
+        new_failed = failed_from_state(failed, go, chosen, executed, turned)
         travel = jnp.zeros(scene.n_slots).at[_room_index(ep, scene.n_slots)].set(out.object_travel, mode="drop")
         rec = dict(afforded=afforded, action=jnp.where(go, chosen, TURN_IN_PLACE).astype(jnp.int32),
                    no_affordance=~go, stuck=~go & ~turned, flagged=unchanged,

@@ -85,6 +85,14 @@ def test_priority_order_and_tie_breaks():
         == [True, 2]
     go, a = C.choose(jnp.zeros(7, bool), order)
     assert not bool(go) and int(a) == 0
+    # failed actions are remembered while the state stays the same, a stuck step included
+    none, t, f = jnp.zeros(7, bool), jnp.bool_(True), jnp.bool_(False)
+    failed = C.failed_from_state(none, t, jnp.int32(2), f, f)                  # action 2 not executed
+    np.testing.assert_array_equal(failed, none.at[2].set(True))
+    np.testing.assert_array_equal(C.failed_from_state(failed, f, jnp.int32(0), f, f), failed)       # stuck
+    np.testing.assert_array_equal(C.failed_from_state(failed, t, jnp.int32(4), f, t), failed.at[4].set(True))
+    assert not C.failed_from_state(failed, f, jnp.int32(0), f, t).any()        # turned in place
+    assert not C.failed_from_state(failed, t, jnp.int32(4), t, t).any()        # executed
 
 
 def test_nothing_afforded_turns_in_place_or_stays():
