@@ -419,7 +419,8 @@ class Trajectory:
     poses: (T + 1, 3) robot (x, y, yaw) before each step and at the end. object_xy: (T + 1, N, 2) and
     object_yaw: (T + 1, N): the room before each step and at the end. afforded: (T, A) bool the policy's
     answer per action. action: (T,) int32 executed action, TURN_IN_PLACE (-1) when nothing was afforded.
-    no_affordance, stuck (nothing afforded and no free side to turn to), flagged, missed, stalled,
+    no_affordance (nothing afforded, or every afforded action already failed from this state), stuck
+    (no_affordance and no free side to turn to), flagged, missed, stalled,
     overflow, contact: (T,) bool; flagged: the chosen action was not executed, because physics flagged its
     episode or because it still ran into objects left out of it after the last re-simulation (missed);
     overflow: missed because one kind's objects to simulate outnumbered its slots.
@@ -558,8 +559,7 @@ def metrics(traj: Trajectory, n_actions: int) -> dict:
 
     steps; distance (m, robot x-y travel in all) and distance_per_action; action_counts (A + 1,): per
     action, then nothing-afforded turns in place; no_affordance, stuck, flagged (missed among them, and
-    overflow among those); stalls and
-    stalls_per_100 (per 100 steps); stalls_against_objects (the robot touched an object it did not move)
+    overflow among those); stalls and stalls_per_100 (per 100 steps); stalls_against_objects (the robot touched an object it did not move)
     and its split stalls_by_kind (4,) by the first kind touched, stalls_against_walls; push_events (object
     pushes, summed over steps), pushed_by_kind (4,) of them by kind, objects_pushed (distinct objects
     pushed at least once) and objects_pushed_by_kind (4,). Spheres and lying cylinders are where the
@@ -844,6 +844,8 @@ def wander_command(args) -> int:
         raise ConfigError("--compare trains both learned controllers from --dataset (or a small built one); "
                           "leave out --classifiers")
     slots = tuple(args.slots) if args.slots else ph.PhysicsConfig().slots
+    _check(all(0 <= n <= 64 for n in slots) and sum(slots) >= 1, "--slots",
+           "3 integers in [0, 64] (boxes, spheres, cylinders), at least 1 in all", list(slots))
     # Warp's contact buffer: the default 64 per world for the default 14 simulated objects, scaled with them
     physics = ph.PhysicsConfig(impl=args.physics_impl, slots=slots, warp_contacts=64 * math.ceil(sum(slots) / 14))
     config = WanderConfig(steps=args.steps, physics=physics)

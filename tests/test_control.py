@@ -294,3 +294,12 @@ def test_classifiers_decide_and_round_trip(tmp_path):
         C.make_wander(CFG, "random")
     with pytest.raises(sc.ConfigError, match="steps"):
         C.WanderConfig(steps=0)
+
+
+def test_wander_refuses_bad_slots_in_one_line(tmp_path, capsys):
+    from curiojax import cli
+    for slots in (["0", "0", "0"], ["4", "70", "6"]):
+        assert cli.main(["wander", "--slots", *slots, "--out", str(tmp_path / "w")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--slots" in err[0] and "[0, 64]" in err[0]
+    assert not (tmp_path / "w").exists()
