@@ -23,7 +23,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from curiojax import config, dataset, report, sweep  # noqa: E402
-from curiojax.benchmarks.scan import device_info  # noqa: E402
+from curiojax.io import device_info  # noqa: E402
 from curiojax.grid import run_grid  # noqa: E402
 from curiojax.io import write_text_atomic  # noqa: E402
 

@@ -19,7 +19,7 @@ import jax
 import numpy as np
 
 from curiojax import grid
-from curiojax.benchmarks.scan import device_info
+from curiojax.io import device_info
 from curiojax.dataset import load_dataset
 from curiojax.io import write_text_atomic
 from curiojax.sweep import majority_rate

@@ -3,13 +3,14 @@
 The public functional API, one stage per module: scene -> scan -> features -> perceive (batched),
 and the learning core relief -> learner -> grid.
 """
+from curiojax.errors import ConfigError
 from curiojax.featurize import FeatureConfig, features, n_features, normals
 from curiojax.grid import GridConfig, LearnData, Setting, run_grid
 from curiojax.learner import SVMConfig, fit_online
 from curiojax.perception import Observations, PerceptionConfig, make_perceive_batch, perceive
 from curiojax.relief import relieff
 from curiojax.scanner import ScannerConfig, cast_rays, scan, scan_raw
-from curiojax.scene import (ConfigError, RobotConfig, Scene, SceneConfig, load_scene, place_robot, random_pose,
+from curiojax.scene import (RobotConfig, Scene, SceneConfig, load_scene, place_robot, random_pose,
                             random_scene, save_scene)
 
 __all__ = [

@@ -1,75 +1,28 @@
-"""The `curiojax` command. Each subcommand parses its arguments, calls the functional API and writes
-files; user errors print one line and exit with code 2, without a traceback."""
+"""The `curiojax` command line: the parser, and `main`, which runs one subcommand of
+`curiojax.commands`; a user error prints one line and exits with code 2, without a traceback."""
 from __future__ import annotations
 
 import argparse
 import importlib
 import sys
 
+from curiojax.errors import ConfigError
+from curiojax.commands.bench import NAMES as BENCHMARKS
 from curiojax.grid import SCALINGS
-from curiojax.scene import ConfigError
 
-BENCHMARKS = ("scan", "learn", "physics", "scale")
-
-
-def _scan(args: argparse.Namespace) -> int:
-    from curiojax import render
-    return render.scan_command(args)
+ENGINE_ALIASES = {"jax": "mjx"}  # the MJX engine's older spelling (PhysicsConfig.impl "jax", --physics-impl jax)
 
 
-def _label(args: argparse.Namespace) -> int:
-    from curiojax import physics
-    return physics.label_command(args)
+def _command(module: str, name: str = "main"):
+    """The handler `curiojax.commands.<module>.<name>`, imported only when its subcommand runs (so that
+    `curiojax scan` never imports MuJoCo)."""
+    def handler(args: argparse.Namespace) -> int:
+        return getattr(importlib.import_module(f"curiojax.commands.{module}"), name)(args)
+    return handler
 
 
-def _bench(args: argparse.Namespace) -> int:
-    module = importlib.import_module(f"curiojax.benchmarks.{args.name}")
-    return module.main(args)
-
-
-def _wander(args: argparse.Namespace) -> int:
-    from curiojax import control
-    return control.wander_command(args)
-
-
-def _default_out(cfg) -> str:
-    return f"results/{cfg.name}"
-
-
-def _sweep_and_report(args: argparse.Namespace, report_too: bool) -> int:
-    from curiojax import config, sweep
-    cfg = config.load(args.config)
-    out = args.out or _default_out(cfg)
-    dataset = getattr(args, "dataset", None)
-    prepared = sweep.user_data(cfg, dataset, out) if dataset else sweep.sweep_data(cfg, out, args.cache)
-    sweep.run_sweep(cfg, prepared.data, out, data_id=prepared.data_id, label_stats=prepared.label_stats,
-                    timings=dict(data_s=prepared.seconds))
-    if report_too:
-        from curiojax import report
-        report.make_report(out)
-    print(out)
-    return 0
-
-
-def _run(args: argparse.Namespace) -> int:
-    return _sweep_and_report(args, report_too=True)
-
-
-def _sweep(args: argparse.Namespace) -> int:
-    return _sweep_and_report(args, report_too=False)
-
-
-def _data(args: argparse.Namespace) -> int:
-    from curiojax import config, sweep
-    print(sweep.build_data(config.load(args.config), args.cache))
-    return 0
-
-
-def _report(args: argparse.Namespace) -> int:
-    from curiojax import report
-    for path in report.make_report(args.dir):
-        print(path)
-    return 0
+def _engine(value: str) -> str:
+    return ENGINE_ALIASES.get(value, value)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -92,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", type=int, default=2, help="feature channel to draw (0..38; 2 = mean range)")
     p.add_argument("--out", help="PNG picture to write")
     p.add_argument("--save", help="npz file for the raw ranges, ray origins and directions")
-    p.set_defaults(func=_scan)
+    p.set_defaults(func=_command("scan"))
 
     p = sub.add_parser("label", help="traversability labels of the seven actions, simulated with MJX")
     p.add_argument("--scene", help="JSON scene file (see README); prints the labels as JSON on stdout")
@@ -101,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--slots", type=int, nargs=3, default=None, metavar=("BOXES", "SPHERES", "CYLINDERS"),
                    help="objects simulated per action: the nearest to its path of each kind (default 4 4 6)")
     p.add_argument("--out", help="PNG picture of the seven simulated paths")
-    p.set_defaults(func=_label)
+    p.set_defaults(func=_command("label"))
 
     p = sub.add_parser("bench", help="benchmarks; JSON goes under results/bench/")
     p.add_argument("name", choices=BENCHMARKS)
@@ -110,21 +63,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tag", default=None, help="suffix of the JSON file name (default: the device kind)")
     p.add_argument("--batches", type=int, nargs="+", default=None,
                    help="physics: the batch sizes to time (default 256 4096 16384 on a GPU, 64 on a CPU)")
-    p.add_argument("--impl", nargs="+", choices=("jax", "warp"), default=None,
-                   help="physics: MJX implementations timed side by side on the same episodes (default jax; "
-                        "warp needs warp-lang)")
-    p.set_defaults(func=_bench)
+    p.add_argument("--engine", "--impl", dest="engine", nargs="+", type=_engine, choices=("mjx", "warp"),
+                   default=None, help="physics: the MJX engines timed side by side on the same episodes "
+                                      "(default mjx; warp needs warp-lang; --impl and 'jax' are older spellings)")
+    p.set_defaults(func=_command("bench"))
 
     p = sub.add_parser("run", help="a sweep file end to end: data, sweep, report (see README: Sweep files)")
     p.add_argument("config", help="sweep TOML file, e.g. sweeps/quick.toml")
     p.add_argument("--out", help="results folder (default: results/<config stem>)")
     p.add_argument("--cache", default="results/cache", help="dataset cache folder")
-    p.set_defaults(func=_run)
+    p.set_defaults(func=_command("sweep", "run"))
 
     p = sub.add_parser("data", help="build (or find in the cache) the dataset of a sweep file's [data]")
     p.add_argument("config", help="sweep TOML file")
     p.add_argument("--cache", default="results/cache", help="dataset cache folder")
-    p.set_defaults(func=_data)
+    p.set_defaults(func=_command("sweep", "data"))
 
     p = sub.add_parser("sweep", help="run a sweep file's [learn] grid; writes results.csv and curves.csv")
     p.add_argument("config", help="sweep TOML file")
@@ -132,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "[data] is then ignored")
     p.add_argument("--out", help="results folder (default: results/<config stem>)")
     p.add_argument("--cache", default="results/cache", help="dataset cache folder (without --dataset)")
-    p.set_defaults(func=_sweep)
+    p.set_defaults(func=_command("sweep", "grid"))
 
     p = sub.add_parser("wander", help="the learned affordances drive the robot through a random cluttered room")
     p.add_argument("--steps", type=int, default=100, help="actions per run (default 100)")
@@ -154,14 +107,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--slots", type=int, nargs=3, default=None, metavar=("BOXES", "SPHERES", "CYLINDERS"),
                    help="objects simulated per action (default 4 4 6); in dense clutter 8 8 12 leaves far fewer "
                         "actions that run into unsimulated objects (see curiojax.control)")
-    p.add_argument("--physics-impl", choices=("jax", "warp"), default="jax",
-                   help="MJX implementation of the executed (and the oracle's) episodes; warp needs warp-lang")
+    p.add_argument("--engine", "--physics-impl", dest="engine", type=_engine, choices=("mjx", "warp"),
+                   default="mjx", help="MJX engine of the executed (and the oracle's) episodes, as [data] engine; "
+                                       "warp needs warp-lang (--physics-impl and 'jax' are older spellings)")
     p.add_argument("--out", required=True, help="output folder")
-    p.set_defaults(func=_wander)
+    p.set_defaults(func=_command("wander"))
 
     p = sub.add_parser("report", help="figures and report.md of a results folder")
     p.add_argument("dir", help="results folder written by `curiojax sweep` or `curiojax run`")
-    p.set_defaults(func=_report)
+    p.set_defaults(func=_command("sweep", "make_report"))
     return parser
 
 

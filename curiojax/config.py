@@ -22,7 +22,7 @@ from typing import Any
 
 from curiojax import learner
 from curiojax.grid import SCALINGS, GridConfig, Setting
-from curiojax.scene import ConfigError
+from curiojax.errors import ConfigError, check
 
 # [data] keys and their defaults: the paper's protocol (DataConfig's keyword arguments).
 DATA_DEFAULTS: dict[str, Any] = dict(train_poses=3000, test_poses=2000, objects=100, room_size=3.0, seed=0,
@@ -163,7 +163,7 @@ def parse(text: str, name: str = "sweep", source: str = "sweep file") -> SweepCo
         raise ConfigError(f"{source} is not valid TOML: {' '.join(str(e).split())}") from None
     _known(raw, ("data", "learn"), "", "table")
     for table in ("data", "learn"):
-        _check(isinstance(raw.get(table, {}), dict), table, "a table", raw.get(table))
+        check(isinstance(raw.get(table, {}), dict), table, "a table", raw.get(table))
     return SweepConfig(data=tuple(_parse_data(raw.get("data", {})).items()), learn=_parse_learn(raw.get("learn", {})),
                        text=text, name=name)
 
@@ -172,7 +172,7 @@ def _parse_data(t: dict) -> dict[str, Any]:
     _known(t, tuple(_DATA_KEYS) + ("engine",), "data.")
     out = dict(DATA_DEFAULTS)
     if "engine" in t:
-        _check(t["engine"] in ENGINES, "data.engine", " or ".join(f'"{e}"' for e in ENGINES), t["engine"])
+        check(t["engine"] in ENGINES, "data.engine", " or ".join(f'"{e}"' for e in ENGINES), t["engine"])
         out["engine"] = t["engine"]
     for key, (kind, lo, hi) in _DATA_KEYS.items():
         if key in t:
@@ -190,16 +190,16 @@ def _parse_learn(t: dict) -> LearnConfig:
         if a == "all":
             kw["actions"] = None
         else:
-            _check(isinstance(a, list) and len(a) > 0, "learn.actions", '"all" or a non-empty list of action indices', a)
+            check(isinstance(a, list) and len(a) > 0, "learn.actions", '"all" or a non-empty list of action indices', a)
             kw["actions"] = tuple(_int(v, f"learn.actions[{i}]", 0, 1023) for i, v in enumerate(a))
-            _check(len(set(kw["actions"])) == len(a), "learn.actions", "a list without repeats", a)
+            check(len(set(kw["actions"])) == len(a), "learn.actions", "a list without repeats", a)
     kw["orderings"] = _int(t.get("orderings", d.orderings), "learn.orderings", 1, 100_000)
     top = {k: t[k] for k in _SET_KEYS if k in t}
     if "grid" in t:
         g = t["grid"]
-        _check(isinstance(g, list) and len(g) > 0 and all(isinstance(x, dict) for x in g), "learn.grid",
+        check(isinstance(g, list) and len(g) > 0 and all(isinstance(x, dict) for x in g), "learn.grid",
                "a non-empty list of tables ([[learn.grid]])", g)
-        _check(not ({"tau", "n_bootstrap"} & set(top)), "learn." + next(iter({"tau", "n_bootstrap"} & set(top)), ""),
+        check(not ({"tau", "n_bootstrap"} & set(top)), "learn." + next(iter({"tau", "n_bootstrap"} & set(top)), ""),
                "given in each [[learn.grid]] table when [[learn.grid]] is used, not in [learn]", top)
         # learn.rules, when given next to [[learn.grid]], is the default of each table's rules.
         kw["sets"] = tuple(_parse_set({"rules": top.get("rules", ["curious"]), **x}, f"learn.grid[{i}].")
@@ -207,27 +207,27 @@ def _parse_learn(t: dict) -> LearnConfig:
     else:
         kw["sets"] = (_parse_set(top, "learn."),)
     c = t.get("checkpoints", list(d.checkpoints))
-    _check(isinstance(c, list) and len(c) > 0, "learn.checkpoints", "a non-empty list of interaction counts", c)
+    check(isinstance(c, list) and len(c) > 0, "learn.checkpoints", "a non-empty list of interaction counts", c)
     kw["checkpoints"] = tuple(_int(v, f"learn.checkpoints[{i}]", 1, 10_000_000) for i, v in enumerate(c))
-    _check(all(a < b for a, b in zip(kw["checkpoints"], kw["checkpoints"][1:])), "learn.checkpoints",
+    check(all(a < b for a, b in zip(kw["checkpoints"], kw["checkpoints"][1:])), "learn.checkpoints",
            "strictly increasing", c)
     kw["curve_every"] = _int(t.get("curve_every", d.curve_every), "learn.curve_every", 1, 10_000_000)
     kw["features"] = _int(t.get("features", d.features), "learn.features", 1, 10_000_000)
     kw["neighbours"] = _int(t.get("neighbours", d.neighbours), "learn.neighbours", 1, 10_000)
     kw["C"] = _float(t.get("C", d.C), "learn.C", 0.0, math.inf, open_lo=True)
-    _check(math.isfinite(kw["C"]), "learn.C", "a finite number > 0", kw["C"])
+    check(math.isfinite(kw["C"]), "learn.C", "a finite number > 0", kw["C"])
     kw["seed"] = _int(t.get("seed", d.seed), "learn.seed", 0, 2**31 - 1)
     kw["reprocess"] = _int(t.get("reprocess", d.reprocess), "learn.reprocess", 0, 1000)
     kw["lasvm_candidates"] = _int(t.get("lasvm_candidates", d.lasvm_candidates), "learn.lasvm_candidates", 1, 100_000)
     ceiling = t.get("ceiling", d.ceiling)
-    _check(isinstance(ceiling, bool), "learn.ceiling", "true or false", ceiling)
+    check(isinstance(ceiling, bool), "learn.ceiling", "true or false", ceiling)
     kw["ceiling"] = ceiling
     pa = t.get("part_actions", "auto")
-    _check(pa == "auto" or (isinstance(pa, int) and not isinstance(pa, bool) and 1 <= pa <= 1023),
+    check(pa == "auto" or (isinstance(pa, int) and not isinstance(pa, bool) and 1 <= pa <= 1023),
            "learn.part_actions", '"auto" or an integer in 1..1023', pa)
     kw["part_actions"] = None if pa == "auto" else pa
     scaling = t.get("scaling", d.scaling)
-    _check(scaling in SCALINGS, "learn.scaling", " or ".join(f'"{v}"' for v in SCALINGS), scaling)
+    check(scaling in SCALINGS, "learn.scaling", " or ".join(f'"{v}"' for v in SCALINGS), scaling)
     kw["scaling"] = scaling
     return LearnConfig(**kw)
 
@@ -237,21 +237,21 @@ def _parse_set(t: dict, prefix: str) -> CellSet:
         _known(t, _SET_KEYS, prefix)
     d = CellSet()
     rules = t.get("rules", list(d.rules))
-    _check(isinstance(rules, list) and len(rules) > 0, f"{prefix}rules", f"a non-empty list of {sorted(learner.RULES)}",
+    check(isinstance(rules, list) and len(rules) > 0, f"{prefix}rules", f"a non-empty list of {sorted(learner.RULES)}",
            rules)
     for i, r in enumerate(rules):
-        _check(isinstance(r, str) and r in learner.RULES, f"{prefix}rules[{i}]", f"one of {sorted(learner.RULES)}", r)
+        check(isinstance(r, str) and r in learner.RULES, f"{prefix}rules[{i}]", f"one of {sorted(learner.RULES)}", r)
     tau = t.get("tau", list(d.tau))
-    _check(isinstance(tau, list) and len(tau) > 0, f"{prefix}tau", 'a non-empty list of numbers >= 0, inf or "none"', tau)
+    check(isinstance(tau, list) and len(tau) > 0, f"{prefix}tau", 'a non-empty list of numbers >= 0, inf or "none"', tau)
     taus = []
     for i, v in enumerate(tau):
         if v == "none":  # no curiosity: interact with every candidate
             taus.append(math.inf)
         else:
-            _check(_is_number(v) and v >= 0, f"{prefix}tau[{i}]", 'a number >= 0, inf or "none"', v)
+            check(_is_number(v) and v >= 0, f"{prefix}tau[{i}]", 'a number >= 0, inf or "none"', v)
             taus.append(float(v))
     nb = t.get("n_bootstrap", list(d.n_bootstrap))
-    _check(isinstance(nb, list) and len(nb) > 0, f"{prefix}n_bootstrap", "a non-empty list of integers >= 1", nb)
+    check(isinstance(nb, list) and len(nb) > 0, f"{prefix}n_bootstrap", "a non-empty list of integers >= 1", nb)
     nbs = tuple(_int(v, f"{prefix}n_bootstrap[{i}]", 1, 10_000_000) for i, v in enumerate(nb))
     return CellSet(tau=tuple(dict.fromkeys(taus)), n_bootstrap=tuple(dict.fromkeys(nbs)),
                    rules=tuple(dict.fromkeys(rules)))
@@ -262,24 +262,14 @@ def check_fits(learn: LearnConfig, n_train: int, n_actions: int, where: str = "t
     for i, cs in enumerate(learn.sets):
         prefix = "learn." if len(learn.sets) == 1 else f"learn.grid[{i}]."
         for j, nb in enumerate(cs.n_bootstrap):
-            _check(nb < n_train, f"{prefix}n_bootstrap[{j}]",
+            check(nb < n_train, f"{prefix}n_bootstrap[{j}]",
                    f"below the number of training candidates ({n_train} in {where})", nb)
     for i, a in enumerate(learn.actions or ()):
-        _check(a < n_actions, f"learn.actions[{i}]", f"an action index in 0..{n_actions - 1} ({where})", a)
+        check(a < n_actions, f"learn.actions[{i}]", f"an action index in 0..{n_actions - 1} ({where})", a)
 
 
 # ----------------------------------------------------------------------------------------------
 # Checks; each raises a one-line ConfigError.
-
-def _check(cond: bool, key: str, allowed: str, value) -> None:
-    if not cond:
-        raise ConfigError(f"{key} must be {allowed} (got {_short(value)})")
-
-
-def _short(value) -> str:
-    s = repr(value)
-    return s if len(s) <= 60 else s[:57] + "..."
-
 
 def _known(t: dict, allowed: tuple[str, ...], prefix: str, what: str = "key") -> None:
     for k in t:
@@ -292,12 +282,12 @@ def _is_number(v) -> bool:
 
 
 def _int(v, key: str, lo: int, hi: int) -> int:
-    _check(isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi, key, f"an integer in {lo}..{hi}", v)
+    check(isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi, key, f"an integer in {lo}..{hi}", v)
     return int(v)
 
 
 def _float(v, key: str, lo: float, hi: float, open_lo: bool = False) -> float:
     ok = _is_number(v) and (v > lo if open_lo else v >= lo) and v <= hi
     rng = f"> {lo:g}" if open_lo and math.isinf(hi) else f"in [{lo:g}, {hi:g}]"
-    _check(ok, key, f"a number {rng}", v)
+    check(ok, key, f"a number {rng}", v)
     return float(v)

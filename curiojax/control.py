@@ -64,7 +64,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import json
 import math
 import re
@@ -74,6 +73,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from curiojax.errors import ConfigError, check
 from curiojax import learner, relief
 from curiojax import physics as ph
 from curiojax import scene as sc
@@ -82,7 +82,7 @@ from curiojax.grid import SCALINGS, scale_stats
 from curiojax.io import savez_atomic
 from curiojax.perception import PerceptionConfig
 from curiojax.scanner import scan
-from curiojax.scene import ConfigError, RobotConfig, Scene, _check
+from curiojax.scene import RobotConfig, Scene
 
 POLICIES = ("classifier", "forward", "oracle")
 CLASSIFIERS_FILE = "classifiers.npz"
@@ -141,13 +141,13 @@ def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float
     X = np.asarray(dataset.X_train, np.float32)
     y = np.atleast_2d(np.asarray(dataset.y_train)).astype(np.int32)
     n, d = X.shape
-    _check(y.shape[1:] == (n,), "y_train", f"of shape (A, {n})", y.shape)
-    _check(isinstance(n_bootstrap, int) and 2 <= n_bootstrap < n, "n_bootstrap",
+    check(y.shape[1:] == (n,), "y_train", f"of shape (A, {n})", y.shape)
+    check(isinstance(n_bootstrap, int) and 2 <= n_bootstrap < n, "n_bootstrap",
            f"an integer in 2..{n - 1} (the pool has {n} candidates)", n_bootstrap)
-    _check(float(tau) >= 0, "tau", "in [0, inf]", tau)
-    _check(rule in learner.RULES, "rule", f"one of {sorted(learner.RULES)}", rule)
-    _check(scaling in SCALINGS, "scaling", f"one of {', '.join(SCALINGS)}", scaling)
-    _check(budget is None or (isinstance(budget, int) and budget >= 1), "budget", "None or an integer >= 1", budget)
+    check(float(tau) >= 0, "tau", "in [0, inf]", tau)
+    check(rule in learner.RULES, "rule", f"one of {sorted(learner.RULES)}", rule)
+    check(scaling in SCALINGS, "scaling", f"one of {', '.join(SCALINGS)}", scaling)
+    check(budget is None or (isinstance(budget, int) and budget >= 1), "budget", "None or an integer >= 1", budget)
     m = min(int(n_select), d)
     k_perm, k_learn = jax.random.split(key)
     perm = np.asarray(jax.random.permutation(k_perm, n))
@@ -206,13 +206,13 @@ def load_classifiers(directory: str | Path) -> tuple[Classifiers, dict]:
                           f"write one with `curiojax wander --out DIR` (then pass DIR/classifiers/curious)") from None
     with f:
         missing = [k for k in ("format", "index", "mean", "std", "w", "b") if k not in f.files]
-        _check(not missing, f"--classifiers {path}", "a file of save_classifiers", f"missing {missing}")
-        _check(str(f["format"]) == CLASSIFIERS_FORMAT, f"--classifiers {path} format", repr(CLASSIFIERS_FORMAT),
+        check(not missing, f"--classifiers {path}", "a file of save_classifiers", f"missing {missing}")
+        check(str(f["format"]) == CLASSIFIERS_FORMAT, f"--classifiers {path} format", repr(CLASSIFIERS_FORMAT),
                str(f["format"]))
         a, m = f["index"].shape
         for k in ("mean", "std", "w"):
-            _check(f[k].shape == (a, m), f"--classifiers {path}: {k}", f"of shape ({a}, {m})", f[k].shape)
-        _check(f["b"].shape == (a,), f"--classifiers {path}: b", f"of shape ({a},)", f["b"].shape)
+            check(f[k].shape == (a, m), f"--classifiers {path}: {k}", f"of shape ({a}, {m})", f[k].shape)
+        check(f["b"].shape == (a,), f"--classifiers {path}: b", f"of shape ({a},)", f["b"].shape)
         c = Classifiers(index=jnp.asarray(f["index"], jnp.int32), mean=jnp.asarray(f["mean"]),
                         std=jnp.asarray(f["std"]), w=jnp.asarray(f["w"]), b=jnp.asarray(f["b"]))
         info = json.loads(str(f["info_json"])) if "info_json" in f.files else {}
@@ -242,15 +242,15 @@ class WanderConfig:
     overlap_tolerance: float = 0.005
 
     def __post_init__(self):
-        _check(isinstance(self.steps, int) and 1 <= self.steps <= 100_000, "steps", "an integer in [1, 100000]",
+        check(isinstance(self.steps, int) and 1 <= self.steps <= 100_000, "steps", "an integer in [1, 100000]",
                self.steps)
-        _check(isinstance(self.physics, ph.PhysicsConfig), "physics", "a PhysicsConfig", self.physics)
-        _check(isinstance(self.perception, PerceptionConfig), "perception", "a PerceptionConfig", self.perception)
-        _check(0.0 < self.push_threshold <= 1.0, "push_threshold", "in (0, 1] m", self.push_threshold)
-        _check(0.0 <= self.turn_tolerance <= 0.1, "turn_tolerance", "in [0, 0.1] m", self.turn_tolerance)
-        _check(isinstance(self.resimulate, int) and 0 <= self.resimulate <= 10, "resimulate",
+        check(isinstance(self.physics, ph.PhysicsConfig), "physics", "a PhysicsConfig", self.physics)
+        check(isinstance(self.perception, PerceptionConfig), "perception", "a PerceptionConfig", self.perception)
+        check(0.0 < self.push_threshold <= 1.0, "push_threshold", "in (0, 1] m", self.push_threshold)
+        check(0.0 <= self.turn_tolerance <= 0.1, "turn_tolerance", "in [0, 0.1] m", self.turn_tolerance)
+        check(isinstance(self.resimulate, int) and 0 <= self.resimulate <= 10, "resimulate",
                "an integer in [0, 10]", self.resimulate)
-        _check(0.0 <= self.overlap_tolerance <= 0.05, "overlap_tolerance", "in [0, 0.05] m", self.overlap_tolerance)
+        check(0.0 <= self.overlap_tolerance <= 0.05, "overlap_tolerance", "in [0, 0.05] m", self.overlap_tolerance)
 
     @property
     def n_actions(self) -> int:
@@ -454,17 +454,17 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
     """Returns `wander(classifiers, scene, pose, key) -> Trajectory`, pure and jitted; `jax.vmap` over
     (scene, pose, key) runs many rooms at once (classifiers: None for the "forward" and "oracle"
     policies, or shared with in_axes None). policy: "classifier", "forward" or "oracle" (static).
-    rooms: with physics impl "warp", the most rooms vmapped at once (it sizes Warp's contact buffer).
+    rooms: with physics engine "warp", the most rooms vmapped at once (it sizes Warp's contact buffer).
     Randomness per step t: fold_in(key, t) split into the scan noise, the tie-break of the priority
     order and the side of a nothing-afforded turn, so runs of different policies with one key share them.
     """
-    _check(policy in POLICIES, "policy", f"one of {', '.join(POLICIES)}", policy)
+    check(policy in POLICIES, "policy", f"one of {', '.join(POLICIES)}", policy)
     pc = config.physics
     angles_deg = pc.angles_deg
     angles = jnp.deg2rad(jnp.asarray(angles_deg, jnp.float32))
     forward = int(np.argmin(np.abs(angles_deg)))
     largest = math.radians(max(abs(a) for a in angles_deg))
-    worlds = rooms * (len(angles_deg) if policy == "oracle" else 1) if pc.impl == "warp" else None
+    worlds = rooms * (len(angles_deg) if policy == "oracle" else 1) if pc.engine == "warp" else None
     simulate = ph.make_simulator(pc, worlds=worlds)
     threshold = pc.success_fraction * pc.expected
     scanner, feat_cfg = config.perception.scanner, config.perception.features
@@ -631,7 +631,7 @@ def run_rooms(config: WanderConfig, policy: str, classifiers: Classifiers | None
     as numpy Trajectory arrays with a leading (R,) axis."""
     r = poses.shape[0]
     chunk = r if chunk is None else max(1, min(chunk, r))
-    run = _rooms_runner(config, policy, chunk if config.physics.impl == "warp" else 1)
+    run = _rooms_runner(config, policy, chunk if config.physics.engine == "warp" else 1)
     parts = []
     for s in range(0, r, chunk):
         idx = jnp.arange(s, min(s + chunk, r))
@@ -645,7 +645,7 @@ def run_rooms(config: WanderConfig, policy: str, classifiers: Classifiers | None
 @functools.lru_cache(maxsize=8)
 def _rooms_runner(config: WanderConfig, policy: str, rooms: int = 1):
     """One compiled, room-vmapped wander per (config, policy, rooms): both learned controllers share one.
-    rooms: the rooms run at once, needed by physics impl "warp" only (1 otherwise, one compile for all)."""
+    rooms: the rooms run at once, needed by physics engine "warp" only (1 otherwise, one compile for all)."""
     return jax.jit(jax.vmap(make_wander(config, policy, rooms), in_axes=(None, 0, 0, 0)))
 
 
@@ -716,212 +716,3 @@ def compare_table(result: dict) -> str:
                     f"{pm(r['no_affordance_per_100'])} | {pm(r['objects_pushed'])} | {p['stalls_per_100']:.2f} | "
                     f"{p['distance_per_action']:.3f} | {p['flagged']} ({p['missed']}, {p['overflow']}) |")
     return "\n".join(rows) + "\n"
-
-
-def compare_figure(result: dict):
-    """Two panels: stalls per 100 actions and distance per action, one box (over rooms) per controller."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    names = list(result)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    for ax, key, label in ((axes[0], "stalls_per_100", "stalls per 100 actions"),
-                           (axes[1], "distance_per_action", "distance per action (m)")):
-        data = [result[n][key]["per_room"] for n in names]
-        ax.boxplot(data, showmeans=True)
-        for i, d in enumerate(data):
-            ax.scatter(np.full(len(d), i + 1) + np.linspace(-0.12, 0.12, len(d)), d, s=8, color="k", alpha=0.5)
-        ax.set_xticks(range(1, len(names) + 1), names, fontsize=8)
-        ax.set_ylabel(label)
-        ax.grid(axis="y", alpha=0.3)
-    n_rooms = len(result[names[0]]["stalls_per_100"]["per_room"])
-    fig.suptitle(f"wandering a cluttered room: {n_rooms} rooms, the same rooms and seeds for every controller",
-                 fontsize=9)
-    fig.tight_layout()
-    return fig
-
-
-# ----------------------------------------------------------------------------------------------
-# Drawing one run
-
-def _draw_state(ax, scene: Scene, traj, t: int, title: str) -> None:
-    from curiojax.render import draw_room
-    s = dataclasses.replace(scene, xy=jnp.asarray(traj.object_xy[t]), yaw=jnp.asarray(traj.object_yaw[t]))
-    draw_room(ax, s, np.asarray(traj.poses[t]), fov_radius=0.6)
-    path = np.asarray(traj.poses[:t + 1, :2])
-    ax.plot(path[:, 0], path[:, 1], color="k", lw=1.2)
-    moved = np.linalg.norm(traj.object_xy[t] - traj.object_xy[0], axis=-1) > 0.05
-    for i in np.flatnonzero(moved & np.asarray(traj.valid)):
-        a, b = traj.object_xy[0, i], traj.object_xy[t, i]
-        ax.annotate("", b, a, arrowprops=dict(arrowstyle="->", color="purple", lw=1.2))
-        ax.plot(*a, marker="o", mfc="none", mec="purple", ms=5)
-    steps = np.arange(t)
-    stall = steps[np.asarray(traj.stalled[:t])]
-    if stall.size:
-        ax.plot(traj.poses[stall + 1, 0], traj.poses[stall + 1, 1], "x", color="red", ms=7, mew=2, label="stall")
-    none = steps[np.asarray(traj.no_affordance[:t])]
-    if none.size:
-        ax.plot(traj.poses[none, 0], traj.poses[none, 1], "s", mfc="none", mec="blue", ms=6)
-    ax.set_title(title, fontsize=8)
-
-
-def trajectory_figure(scene: Scene, traj):
-    """Top view of the room at the end of one run: objects coloured by kind, the robot's path (black),
-    stalls (red x), nothing-afforded turns (blue squares), objects' moves from their start (purple arrows)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6.5, 6.5))
-    t = len(traj.action)
-    _draw_state(ax, scene, traj, t, f"{t} steps: path (black), stalls (red x), nothing afforded (blue square), "
-                                    "pushed objects (purple: start -> end)")
-    return fig
-
-
-def write_gif(path: Path, scene: Scene, traj, angles_deg, fps: int = 4) -> None:
-    """Animated GIF of the run, one frame per step (matplotlib's PillowWriter), written atomically."""
-    import tempfile
-
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.animation import FuncAnimation, PillowWriter
-
-    from curiojax.io import write_bytes_atomic
-    fig, ax = plt.subplots(figsize=(5, 5))
-    names = [f"{a:+g} deg" for a in angles_deg]
-
-    def frame(t):
-        ax.clear()
-        last = "" if t == 0 else (" action " + ("turn in place" if traj.action[t - 1] < 0 else names[traj.action[t - 1]])
-                                  + (" STALL" if traj.stalled[t - 1] else ""))
-        _draw_state(ax, scene, traj, t, f"step {t}{last}")
-
-    anim = FuncAnimation(fig, frame, frames=len(traj.action) + 1)
-    with tempfile.TemporaryDirectory() as d:
-        tmp = Path(d) / "run.gif"
-        anim.save(tmp, writer=PillowWriter(fps=fps), dpi=70)
-        write_bytes_atomic(path, tmp.read_bytes())
-    plt.close(fig)
-
-
-# ----------------------------------------------------------------------------------------------
-# `curiojax wander`
-
-SMALL_DATA_POSES = 120  # training poses of the dataset built when neither --classifiers nor --dataset is given
-
-
-def _dataset_for(args, progress=True):
-    """The training data: --dataset FILE, or a small dataset built with curiojax.dataset (cached)."""
-    from curiojax import dataset as D
-    if args.dataset:
-        return D.load_dataset(args.dataset)
-    cfg = D.DataConfig(train_poses=args.train_poses, test_poses=1, seed=args.seed, batch=min(64, args.train_poses))
-    return D.load_dataset(D.build_dataset(cfg, args.cache, progress=progress))
-
-
-def _check_classifiers(clf: Classifiers, info: dict, config: WanderConfig, where: str) -> None:
-    _check(clf.n_actions == config.n_actions, where, f"{config.n_actions} classifiers (one per action)", clf.n_actions)
-    f = config.n_features
-    _check(info.get("n_features", -1) in (-1, f) and int(np.max(np.asarray(clf.index))) < f, where,
-           f"classifiers on the {f} features of this scanner", info.get("n_features"))
-
-
-def wander_command(args) -> int:
-    """`curiojax wander`: one run of the curious controller in a random room (trajectory.png, wander.gif,
-    metrics.json, trajectory.npz), or with --compare the four controllers over --rooms rooms
-    (compare.md, compare.json, compare.png)."""
-    import io
-    import sys
-    import time
-
-    from curiojax.io import write_bytes_atomic, write_text_atomic
-    out = Path(args.out)
-    _check(args.steps >= 1, "--steps", "an integer >= 1", args.steps)
-    _check(args.rooms >= 1, "--rooms", "an integer >= 1", args.rooms)
-    _check(args.train_poses >= 60, "--train-poses", "an integer >= 60 (n_bootstrap is 50)", args.train_poses)
-    if args.compare and args.classifiers:
-        raise ConfigError("--compare trains both learned controllers from --dataset (or a small built one); "
-                          "leave out --classifiers")
-    slots = tuple(args.slots) if args.slots else ph.PhysicsConfig().slots
-    _check(all(0 <= n <= 64 for n in slots) and sum(slots) >= 1, "--slots",
-           "3 integers in [0, 64] (boxes, spheres, cylinders), at least 1 in all", list(slots))
-    # Warp's contact buffer: the default 64 per world for the default 14 simulated objects, scaled with them
-    physics = ph.PhysicsConfig(impl=args.physics_impl, slots=slots, warp_contacts=64 * math.ceil(sum(slots) / 14))
-    config = WanderConfig(steps=args.steps, physics=physics)
-    if args.physics_impl == "warp":
-        _check(ph.warp_installed(), "--physics-impl", f'"warp" with warp-lang installed ({ph.WARP_INSTALL}), or "jax"',
-               args.physics_impl)
-    scene_cfg = sc.SceneConfig(room_size=args.room_size, n_objects=args.objects)
-    log = lambda msg: print(f"wander: {msg}", file=sys.stderr, flush=True)
-    key = jax.random.PRNGKey(args.seed)
-    k_train, k_rooms = jax.random.split(key)
-    t0 = time.perf_counter()
-    if args.classifiers:
-        curious, info = load_classifiers(args.classifiers)
-        _check_classifiers(curious, info, config, f"--classifiers {args.classifiers}")
-        data_note = f"loaded from {args.classifiers}"
-    else:
-        ds = _dataset_for(args)
-        _check(ds.X_train.shape[1] == config.n_features, "dataset features", f"{config.n_features} per pose",
-               ds.X_train.shape[1])
-        data_note = f"trained on {ds.path} ({ds.X_train.shape[0]} training poses)"
-        log(f"training the curious classifiers (tau 0.5, n_bootstrap 50) on {ds.X_train.shape[0]} poses")
-        curious, info = train_classifiers(ds, k_train, 50, 0.5, scaling=args.scaling)
-        save_classifiers(curious, out / "classifiers" / "curious", info, config.n_features)
-        if args.compare:
-            log("training the no-curiosity classifiers (tau inf, 400 interactions)")
-            plain, plain_info = train_classifiers(ds, k_train, 50, math.inf, budget=400, scaling=args.scaling)
-            save_classifiers(plain, out / "classifiers" / "no_curiosity_400", plain_info, config.n_features)
-    t_train = time.perf_counter() - t0
-    dev = jax.devices()[0]
-    meta = {"steps": args.steps, "seed": args.seed, "objects": args.objects, "room_size": args.room_size,
-            "physics_impl": args.physics_impl, "slots": list(slots), "scaling": args.scaling,
-            "classifiers": data_note, "training": info, "device": f"{dev.platform}: {dev.device_kind}",
-            "train_s": round(t_train, 1)}
-    if args.compare:
-        meta["baseline_training"] = plain_info
-        scenes, poses, keys = random_rooms(k_rooms, args.rooms, scene_cfg)
-        ctrl = {"curious": ("classifier", curious), "no curiosity, 400": ("classifier", plain),
-                "always forward": ("forward", None), "oracle": ("oracle", None)}
-        t1 = time.perf_counter()
-        # The trajectories depend on the rooms (count, seed, objects, size), the wander's configuration (steps,
-        # physics, re-simulation), the classifiers and the loop's version, nothing else.
-        h = hashlib.sha256(json.dumps([WANDER_VERSION, args.rooms, args.seed, args.objects, args.room_size,
-                                       repr(config)]).encode())
-        for leaf in jax.tree.leaves((curious, plain)):
-            h.update(np.ascontiguousarray(leaf).tobytes())
-        result = compare(config, ctrl, scenes, poses, keys, args.chunk, parts=out / "parts" / h.hexdigest()[:16])
-        meta["run_s"] = round(time.perf_counter() - t1, 1)
-        note = (f"\n{args.rooms} random rooms ({args.objects} objects, {args.room_size:g} m), {args.steps} actions "
-                f"each, seed {args.seed}; the same rooms, start poses and step keys for every controller. Curious: "
-                f"tau 0.5, n_bootstrap 50, {np.mean(info['interactions']):.0f} interactions on average over the "
-                f"actions; no curiosity: tau inf, 400 interactions (reached for "
-                f"{sum(plain_info['budget_reached'])} of {len(plain_info['budget_reached'])} actions; a pool of "
-                f"{plain_info['pool']} poses). Classifiers {data_note}. Mean ± sd over rooms; pooled: totals over "
-                f"rooms. Stalls: an executed action that moved the robot less than 70% of the free drive.\n")
-        write_text_atomic(out / "compare.md", "# Wander comparison\n\n" + compare_table(result) + note)
-        write_text_atomic(out / "compare.json", json.dumps({"meta": meta, "controllers": result}, indent=1))
-        fig = compare_figure(result)
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=110)
-        write_bytes_atomic(out / "compare.png", buf.getvalue())
-        print(compare_table(result))
-        print(out)
-        return 0
-    scenes, poses, keys = random_rooms(k_rooms, 1, scene_cfg)
-    scene, pose, k_run = jax.tree.map(lambda a: a[0], (scenes, poses, keys))
-    t1 = time.perf_counter()
-    traj = jax.tree.map(np.asarray, make_wander(config, "classifier")(curious, scene, pose, k_run))
-    meta["run_s"] = round(time.perf_counter() - t1, 1)
-    m = metrics_json(metrics(jax.tree.map(jnp.asarray, traj), config.n_actions), config.physics.angles_deg)
-    write_text_atomic(out / "metrics.json", json.dumps({**m, "meta": meta}, indent=1))
-    savez_atomic(out / "trajectory.npz", **{f.name: getattr(traj, f.name) for f in dataclasses.fields(traj)})
-    fig = trajectory_figure(scene, traj)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    write_bytes_atomic(out / "trajectory.png", buf.getvalue())
-    write_gif(out / "wander.gif", scene, traj, config.physics.angles_deg)
-    print(json.dumps(m))
-    print(out)
-    return 0

@@ -80,7 +80,6 @@ import math
 import sys
 import time
 import zipfile
-from importlib import metadata
 from pathlib import Path
 
 import jax
@@ -88,13 +87,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec as P
 
+from curiojax.errors import ConfigError, check
 from curiojax import physics as ph
 from curiojax import shard
 from curiojax.featurize import N_DIST
 from curiojax.grid import LearnData
-from curiojax.io import savez_atomic
+from curiojax.io import device_label, package_versions, savez_atomic
 from curiojax.perception import PerceptionConfig, perceive
-from curiojax.scene import KIND_NAMES, ConfigError, Scene, SceneConfig, _check, random_scene
+from curiojax.scene import KIND_NAMES, Scene, SceneConfig, random_scene
 
 FORMAT = "curiojax-dataset/1"
 MAX_DRAW_FACTOR = 2  # at most this many times the requested poses are drawn per split
@@ -117,13 +117,14 @@ class DataConfig:
     slots of each room; room_size: its side (m); both override `perception.scene`. seed: the random seed.
     batch: poses per jitted step (memory/speed; it is in the hash, as XLA may round differently at another
     batch size). engine: who steps the physics: "mjx" (inside the jitted step, on the device), "warp"
-    (the same through MuJoCo Warp, `physics.PhysicsConfig.impl` "warp": needs warp-lang), "c"
+    (the same through MuJoCo Warp, `physics.PhysicsConfig.engine` "warp": needs warp-lang), "c"
     (MuJoCo's C `mj_step` on the host's cores, `physics.ReferencePool`, the same model; on a CPU it is
     ~50x faster than MJX) or "auto" (resolved at construction: "c" when JAX's default backend is the
     CPU, else "mjx"); the resolved engine is in the hash. physics: the labels (`physics.PhysicsConfig`);
-    engine "warp" sets its impl to "warp" and "mjx" to "jax" ("c" steps the model of the impl given).
+    engine "mjx" and "warp" set physics.engine ("c" steps the model of the physics.engine given).
     perception: robot, scanner and features (`perception.PerceptionConfig`); its scene is the room
-    statistics, with n_objects = objects and room_size = room_size.
+    statistics, with n_objects = objects and room_size = room_size; its robot and the scene's max_size
+    are the physics' too (`PhysicsConfig.robot`, `max_object_size`).
     """
 
     train_poses: int = 3000
@@ -138,28 +139,30 @@ class DataConfig:
 
     def __post_init__(self):
         is_int = lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, bool)
-        _check(is_int(self.train_poses) and 2 <= self.train_poses <= 10_000_000, "train_poses",
+        check(is_int(self.train_poses) and 2 <= self.train_poses <= 10_000_000, "train_poses",
                "an integer in [2, 10000000]", self.train_poses)
-        _check(is_int(self.test_poses) and 1 <= self.test_poses <= 10_000_000, "test_poses",
+        check(is_int(self.test_poses) and 1 <= self.test_poses <= 10_000_000, "test_poses",
                "an integer in [1, 10000000]", self.test_poses)
-        _check(is_int(self.objects) and 1 <= self.objects <= 10_000, "objects", "an integer in [1, 10000]",
+        check(is_int(self.objects) and 1 <= self.objects <= 10_000, "objects", "an integer in [1, 10000]",
                self.objects)
-        _check(isinstance(self.perception, PerceptionConfig), "perception", "a PerceptionConfig", self.perception)
+        check(isinstance(self.perception, PerceptionConfig), "perception", "a PerceptionConfig", self.perception)
         lo = max(1.0, 4 * self.perception.scene.max_size)  # SceneConfig: objects at most room_size / 4
-        _check(isinstance(self.room_size, (int, float)) and not isinstance(self.room_size, bool)
+        check(isinstance(self.room_size, (int, float)) and not isinstance(self.room_size, bool)
                and lo <= self.room_size <= 100.0, "room_size", f"a number in [{lo:g}, 100] m", self.room_size)
-        _check(is_int(self.seed) and 0 <= self.seed < 2 ** 31, "seed", "an integer in [0, 2^31 - 1]", self.seed)
-        _check(is_int(self.batch) and 1 <= self.batch <= 65_536, "batch", "an integer in [1, 65536]", self.batch)
-        _check(isinstance(self.physics, ph.PhysicsConfig), "physics", "a PhysicsConfig", self.physics)
-        _check(self.engine in ENGINES, "engine", f"one of {', '.join(ENGINES)}", self.engine)
+        check(is_int(self.seed) and 0 <= self.seed < 2 ** 31, "seed", "an integer in [0, 2^31 - 1]", self.seed)
+        check(is_int(self.batch) and 1 <= self.batch <= 65_536, "batch", "an integer in [1, 65536]", self.batch)
+        check(isinstance(self.physics, ph.PhysicsConfig), "physics", "a PhysicsConfig", self.physics)
+        check(self.engine in ENGINES, "engine", f"one of {', '.join(ENGINES)}", self.engine)
         if self.engine == "auto":
             object.__setattr__(self, "engine", "c" if jax.default_backend() == "cpu" else "mjx")
         if self.engine == "warp":
-            _check(ph.warp_installed(), "engine",
+            check(ph.warp_installed(), "engine",
                    f'"warp" with warp-lang installed ({ph.WARP_INSTALL}), or "mjx", "c", "auto"', self.engine)
+        physics = dataclasses.replace(self.physics, robot=self.perception.robot,
+                                      max_object_size=self.perception.scene.max_size)
         if self.engine in ("mjx", "warp"):
-            impl = "warp" if self.engine == "warp" else "jax"
-            object.__setattr__(self, "physics", dataclasses.replace(self.physics, impl=impl))
+            physics = dataclasses.replace(physics, engine=self.engine)
+        object.__setattr__(self, "physics", physics)
         # Normalised so that equal configurations print (and hash) the same: 3 and 3.0 m are one room.
         for name in ("train_poses", "test_poses", "objects", "seed", "batch"):
             object.__setattr__(self, name, int(getattr(self, name)))
@@ -173,13 +176,8 @@ class DataConfig:
 
 
 def _versions() -> dict:
-    out = {}
-    for name in ("curiojax", "jax", "mujoco", "mujoco-mjx"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "unknown"
-    return out
+    """The versions of the packages whose code shapes a dataset (in its hash)."""
+    return package_versions(("curiojax", "jax", "mujoco", "mujoco-mjx"), python=False)
 
 
 @functools.lru_cache(maxsize=1)
@@ -436,11 +434,10 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
         for name in SPLITS:
             h = arrays[f"{name}_hist"]
             arrays[f"{name}_hist"] = h if h.dtype == np.float32 else table[h]
-    dev = jax.devices()[0]
     arrays.update(format=np.array(FORMAT), config_json=np.array(json.dumps(cfg.to_dict(), sort_keys=True)),
                   config_hash=np.array(digest), labeller=np.array(tag),
                   versions_json=np.array(json.dumps(_versions(), sort_keys=True)),
-                  device=np.array(f"{dev.platform}: {dev.device_kind}"),
+                  device=np.array(device_label()),
                   actions_deg=np.asarray(cfg.physics.angles_deg, np.float32),
                   expected=np.float32(cfg.physics.expected),
                   success_fraction=np.float32(cfg.physics.success_fraction), hist_table=table)
@@ -543,7 +540,7 @@ def load_dataset(path: str | Path) -> Dataset:
     with f:
         if "format" in f.files:
             fmt = str(f["format"])
-            _check(fmt == FORMAT, "dataset format", f"{FORMAT!r} (rebuild the dataset)", fmt)
+            check(fmt == FORMAT, "dataset format", f"{FORMAT!r} (rebuild the dataset)", fmt)
             table = f["hist_table"]
             X = {s: decode_features(f[f"{s}_dist"], f[f"{s}_hist"], table) for s in SPLITS}
             y = {s: f[f"{s}_y"].astype(np.int32) for s in SPLITS}

@@ -29,8 +29,8 @@ import math
 import jax
 import jax.numpy as jnp
 
+from curiojax.errors import check
 from curiojax.scanner import ScannerConfig, directions
-from curiojax.scene import _check
 
 N_DIST = 3
 
@@ -45,10 +45,10 @@ class FeatureConfig:
     normal_step: int = 2
 
     def __post_init__(self):
-        _check(self.grid >= 2, "grid", "at least 2 pixels", self.grid)
-        _check(self.phi_bins >= 2 and self.theta_bins >= 2, "phi_bins/theta_bins", "at least 2",
+        check(self.grid >= 2, "grid", "at least 2 pixels", self.grid)
+        check(self.phi_bins >= 2 and self.theta_bins >= 2, "phi_bins/theta_bins", "at least 2",
                (self.phi_bins, self.theta_bins))
-        _check(self.normal_step >= 1, "normal_step", "at least 1 pixel", self.normal_step)
+        check(self.normal_step >= 1, "normal_step", "at least 1 pixel", self.normal_step)
 
     @property
     def channels(self) -> int:
@@ -122,7 +122,7 @@ def features(ranges: jax.Array, scanner: ScannerConfig = ScannerConfig(),
     """
     g = config.grid
     h, w = ranges.shape
-    _check(h % g == 0 and w % g == 0, "grid", f"a divisor of the image shape {ranges.shape}", g)
+    check(h % g == 0 and w % g == 0, "grid", f"a divisor of the image shape {ranges.shape}", g)
     blocks = ranges.reshape(h // g, g, w // g, g).transpose(0, 2, 1, 3).reshape(h // g, w // g, g * g)
     dist = jnp.stack([blocks.min(-1), blocks.max(-1), blocks.mean(-1)], -1)
 

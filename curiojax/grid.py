@@ -33,8 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec as P
 
+from curiojax.errors import check
 from curiojax import learner, relief, shard
-from curiojax.scene import _check
 
 
 @jax.tree_util.register_dataclass
@@ -56,16 +56,16 @@ class LearnData:
         """Checked construction; y of shape (n,) is taken as one action."""
         X_train, X_test = np.asarray(X_train, np.float32), np.asarray(X_test, np.float32)
         y_train, y_test = np.atleast_2d(np.asarray(y_train)), np.atleast_2d(np.asarray(y_test))
-        _check(X_train.ndim == 2 and X_train.shape[0] >= 2, "X_train", "a 2-D array (n >= 2, d)", X_train.shape)
-        _check(X_test.ndim == 2 and X_test.shape[1] == X_train.shape[1], "X_test",
+        check(X_train.ndim == 2 and X_train.shape[0] >= 2, "X_train", "a 2-D array (n >= 2, d)", X_train.shape)
+        check(X_test.ndim == 2 and X_test.shape[1] == X_train.shape[1], "X_test",
                f"a 2-D array (n_test, {X_train.shape[1]})", X_test.shape)
-        _check(bool(np.isfinite(X_train).all() and np.isfinite(X_test).all()), "X_train/X_test",
+        check(bool(np.isfinite(X_train).all() and np.isfinite(X_test).all()), "X_train/X_test",
                "finite", "non-finite values")
-        _check(y_train.shape[1:] == (X_train.shape[0],), "y_train", f"of shape (A, {X_train.shape[0]})", y_train.shape)
-        _check(y_test.shape == (y_train.shape[0], X_test.shape[0]), "y_test",
+        check(y_train.shape[1:] == (X_train.shape[0],), "y_train", f"of shape (A, {X_train.shape[0]})", y_train.shape)
+        check(y_test.shape == (y_train.shape[0], X_test.shape[0]), "y_test",
                f"of shape ({y_train.shape[0]}, {X_test.shape[0]})", y_test.shape)
         for name, y in (("y_train", y_train), ("y_test", y_test)):
-            _check(bool(np.isin(y, (0, 1)).all()), name, "labels in {0, 1}", np.unique(y)[:5].tolist())
+            check(bool(np.isin(y, (0, 1)).all()), name, "labels in {0, 1}", np.unique(y)[:5].tolist())
         return cls(jnp.asarray(X_train), jnp.asarray(y_train, jnp.int32), jnp.asarray(X_test),
                    jnp.asarray(y_test, jnp.int32))
 
@@ -123,26 +123,26 @@ class GridConfig:
 
     def validate(self, data: LearnData) -> None:
         n, d = data.X_train.shape
-        _check(len(self.settings) >= 1, "settings", "a non-empty tuple of Setting", self.settings)
+        check(len(self.settings) >= 1, "settings", "a non-empty tuple of Setting", self.settings)
         for i, s in enumerate(self.settings):
-            _check(s.rule in learner.RULES, f"settings[{i}].rule", f"one of {sorted(learner.RULES)}", s.rule)
-            _check(isinstance(s.n_bootstrap, int) and 1 <= s.n_bootstrap < n, f"settings[{i}].n_bootstrap",
+            check(s.rule in learner.RULES, f"settings[{i}].rule", f"one of {sorted(learner.RULES)}", s.rule)
+            check(isinstance(s.n_bootstrap, int) and 1 <= s.n_bootstrap < n, f"settings[{i}].n_bootstrap",
                    f"an integer in 1..{n - 1} (the pool has {n} candidates)", s.n_bootstrap)
-            _check(float(s.tau) >= 0, f"settings[{i}].tau", "in [0, inf]", s.tau)
-        _check(self.n_orderings >= 1, "n_orderings", ">= 1", self.n_orderings)
-        _check(1 <= self.n_select <= d, "n_select", f"in 1..{d} (the number of features)", self.n_select)
-        _check(self.relief_k >= 1, "relief_k", ">= 1", self.relief_k)
-        _check(len(self.report_at) >= 1 and all(int(c) >= 1 for c in self.report_at), "report_at",
+            check(float(s.tau) >= 0, f"settings[{i}].tau", "in [0, inf]", s.tau)
+        check(self.n_orderings >= 1, "n_orderings", ">= 1", self.n_orderings)
+        check(1 <= self.n_select <= d, "n_select", f"in 1..{d} (the number of features)", self.n_select)
+        check(self.relief_k >= 1, "relief_k", ">= 1", self.relief_k)
+        check(len(self.report_at) >= 1 and all(int(c) >= 1 for c in self.report_at), "report_at",
                "a non-empty tuple of interaction counts >= 1", self.report_at)
-        _check(self.curve_every >= 1, "curve_every", ">= 1", self.curve_every)
-        _check(self.svm.C > 0, "svm.C", "> 0", self.svm.C)
-        _check(self.svm.reprocess >= 0, "svm.reprocess", ">= 0", self.svm.reprocess)
-        _check(self.svm.tol > 0, "svm.tol", "> 0", self.svm.tol)
-        _check(self.svm.bootstrap_steps >= 1, "svm.bootstrap_steps", ">= 1", self.svm.bootstrap_steps)
-        _check(self.svm.n_candidates >= 1, "svm.n_candidates", ">= 1", self.svm.n_candidates)
-        _check(self.orderings_per_chunk is None or self.orderings_per_chunk >= 1, "orderings_per_chunk",
+        check(self.curve_every >= 1, "curve_every", ">= 1", self.curve_every)
+        check(self.svm.C > 0, "svm.C", "> 0", self.svm.C)
+        check(self.svm.reprocess >= 0, "svm.reprocess", ">= 0", self.svm.reprocess)
+        check(self.svm.tol > 0, "svm.tol", "> 0", self.svm.tol)
+        check(self.svm.bootstrap_steps >= 1, "svm.bootstrap_steps", ">= 1", self.svm.bootstrap_steps)
+        check(self.svm.n_candidates >= 1, "svm.n_candidates", ">= 1", self.svm.n_candidates)
+        check(self.orderings_per_chunk is None or self.orderings_per_chunk >= 1, "orderings_per_chunk",
                "None or >= 1", self.orderings_per_chunk)
-        _check(self.scaling in SCALINGS, "scaling", f"one of {', '.join(SCALINGS)}", self.scaling)
+        check(self.scaling in SCALINGS, "scaling", f"one of {', '.join(SCALINGS)}", self.scaling)
 
 
 @jax.tree_util.register_dataclass

@@ -1,11 +1,19 @@
-"""Atomic file writes: a result file is either absent or complete, never half-written."""
+"""Files and the machine: atomic writes (a result file is either absent or complete, never half-written),
+figures saved as PNG through them, and the package versions and device a result was made with."""
 from __future__ import annotations
 
+import io
 import os
+import platform
+import sys
 import tempfile
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
+
+# The packages whose versions a results folder records (meta.json).
+PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax", "matplotlib", "curiojax")
 
 
 def _atomic(path: str | Path, write) -> Path:
@@ -38,3 +46,38 @@ def savez_atomic(path: str | Path, **arrays) -> Path:
         if np.asarray(a).dtype == object:
             raise TypeError(f"array {name} has dtype object, which would need a pickle")
     return _atomic(path, lambda f: np.savez(f, **arrays))
+
+
+def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
+    """A matplotlib figure as a PNG file, written atomically (no pyplot state is touched)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return write_bytes_atomic(path, buf.getvalue())
+
+
+def package_versions(names: tuple[str, ...] = PACKAGES, python: bool = True) -> dict[str, str | None]:
+    """{package: installed version or None}, and the Python version unless python is False."""
+    out = {}
+    for p in names:
+        try:
+            out[p] = metadata.version(p)
+        except metadata.PackageNotFoundError:
+            out[p] = None
+    if python:
+        out["python"] = sys.version.split()[0]
+    return out
+
+
+def device_info() -> dict:
+    """The default JAX device and the host: platform, device_kind, device_count, host_cpus, jax, python."""
+    import jax
+    dev = jax.devices()[0]
+    return {"platform": dev.platform, "device_kind": dev.device_kind, "device_count": jax.device_count(),
+            "host_cpus": os.cpu_count(), "jax": jax.__version__, "python": platform.python_version()}
+
+
+def device_label() -> str:
+    """"<platform>: <device kind>" of the default JAX device, e.g. "cpu: cpu"."""
+    import jax
+    dev = jax.devices()[0]
+    return f"{dev.platform}: {dev.device_kind}"

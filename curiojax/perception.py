@@ -10,9 +10,10 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from curiojax.errors import check
 from curiojax.featurize import FeatureConfig, features
 from curiojax.scanner import ScannerConfig, add_noise, downscale, scan_raw
-from curiojax.scene import RobotConfig, Scene, SceneConfig, _check, place_robot, random_scene
+from curiojax.scene import RobotConfig, Scene, SceneConfig, place_robot, random_scene
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,9 +60,9 @@ def make_perceive_batch(config: PerceptionConfig, rooms: int, poses_per_room: in
     Episodes run `chunk` at a time (vmapped inside `lax.map`); peak memory grows with `chunk`, not
     with the batch. No Python loop over rooms, poses, rays or objects.
     """
-    _check(rooms >= 1, "rooms", "at least 1", rooms)
-    _check(poses_per_room >= 1, "poses_per_room", "at least 1", poses_per_room)
-    _check(chunk >= 1, "chunk", "at least 1", chunk)
+    check(rooms >= 1, "rooms", "at least 1", rooms)
+    check(poses_per_room >= 1, "poses_per_room", "at least 1", poses_per_room)
+    check(chunk >= 1, "chunk", "at least 1", chunk)
     episodes = rooms * poses_per_room
 
     @jax.jit

@@ -35,7 +35,7 @@ all, batched with `jax.vmap`:
   contacts, so the constraint solver sees 192 rows instead of ~1,200. On one H200 at batch 4,096 this
   ran 9x faster than colliding everything (148k against 16k env-steps/s, `results/bench/`), with the same
   labels on 99.9% of random episodes (measured with slots (3, 3, 4), before the mesh-twin floor contact).
-* MuJoCo Warp (`PhysicsConfig.impl = "warp"`, MJX's `impl="warp"`, needs warp-lang): it collides every
+* MuJoCo Warp (`PhysicsConfig.engine = "warp"`, MJX's `impl="warp"`, needs warp-lang): it collides every
   pair type natively, box-cylinder included, and its plane-cylinder contact showed no false penetration
   under upright cylinders in the tests and benchmarks, so its template has
   one primitive cylinder per cylinder slot (no mesh twin; the C reference then compiles the same model)
@@ -78,9 +78,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from curiojax.errors import check
 from curiojax import scene as sc
 from curiojax.mjcf import cylinder_mesh_vertices
-from curiojax.scene import ConfigError, RobotConfig, Scene
+from curiojax.scene import RobotConfig, Scene
 
 PARK_HEIGHT = 10.0  # (m) where empty slots float
 MESH_SEGMENTS = 16
@@ -106,18 +107,19 @@ _PARTNERS = {
 _PARTNERS_WARP = {bit: (p | _CYL if p & _CYL_MESH else p) & ~_CYL_MESH for bit, p in _PARTNERS.items()
                   if bit != _CYL_MESH}
 _PARTNERS_WARP[_CYL] = _PARTNERS[_CYL] | _PARTNERS[_CYL_MESH]
-IMPLS = ("jax", "warp")
+ENGINES = ("mjx", "warp")  # who steps the model on the device: MJX in JAX, or MuJoCo Warp through MJX
+_MJX_IMPL = {"mjx": "jax", "warp": "warp"}   # MJX's own name of each engine (mjx.put_model's impl)
 WARP_INSTALL = "pip install warp-lang==1.18.0"
 
 
 def warp_installed() -> bool:
-    """MuJoCo Warp's one extra requirement, warp-lang, is importable (impl "warp" needs it)."""
+    """MuJoCo Warp's one extra requirement, warp-lang, is importable (engine "warp" needs it)."""
     import importlib.util
     return importlib.util.find_spec("warp") is not None
 
 
-def _con(bit: int, impl: str = "jax") -> str:
-    return f'contype="{bit}" conaffinity="{(_PARTNERS_WARP if impl == "warp" else _PARTNERS)[bit]}"'
+def _con(bit: int, engine: str = "mjx") -> str:
+    return f'contype="{bit}" conaffinity="{(_PARTNERS_WARP if engine == "warp" else _PARTNERS)[bit]}"'
 
 
 def kind_group(kind):
@@ -145,10 +147,14 @@ class PhysicsConfig:
     max_geom_pairs: MJX broad phase: of each group of same-type geom pairs only this many nearest (by
         bounding sphere) are collided each step (-1: all). max_contact_points: contacts kept per step,
         the deepest (-1: all). Both only shape the MJX-JAX model; C MuJoCo collides every pair.
-    impl: the MJX implementation, "jax" (MJX in JAX, with the cylinders' mesh twins) or "warp" (MuJoCo
-        Warp through MJX, `pip install warp-lang`: every pair collided natively, each cylinder one primitive
-        geom; the C reference then compiles that model too). warp_contacts: with "warp", contacts allocated
-        per episode (world), and 4x as many constraint rows; an episode that overflows them is flagged.
+    engine: who steps the model on the device, "mjx" (MJX in JAX, with the cylinders' mesh twins) or
+        "warp" (MuJoCo Warp through MJX, `pip install warp-lang`: every pair collided natively, each
+        cylinder one primitive geom); the C reference compiles the model of the engine given.
+        warp_contacts: with "warp", contacts allocated per episode (world), and 4x as many constraint
+        rows; an episode that overflows them is flagged.
+    robot: the robot's body (its box and footprint). max_object_size: the largest object size (m), how
+        far ahead of the robot a pushed object can carry a contact (the rooms' `SceneConfig.max_size`).
+    impl: init-only older spelling of engine ("jax" = "mjx", "warp"); it wins over engine when given.
     """
 
     angles_deg: tuple[float, ...] = (0.0, 20.0, -20.0, 40.0, -40.0, 60.0, -60.0)
@@ -159,7 +165,7 @@ class PhysicsConfig:
     slots: tuple[int, int, int] = (4, 4, 6)
     max_geom_pairs: int = 3
     max_contact_points: int = 48
-    impl: str = "jax"
+    engine: str = "mjx"
     warp_contacts: int = 64
     timestep: float = 0.01
     iterations: int = 10
@@ -174,9 +180,15 @@ class PhysicsConfig:
     max_speed: float = 3.0
     max_spin: float = 60.0
     max_rise: float = 0.3
+    robot: RobotConfig = RobotConfig()
+    max_object_size: float = 0.40
+    impl: dataclasses.InitVar[str | None] = None
 
-    def __post_init__(self):
-        _c = sc._check
+    def __post_init__(self, impl):
+        _c = check
+        if impl is not None:
+            _c(impl in ("jax", "warp"), "impl", '"jax" or "warp" (the older spelling of engine)', impl)
+            object.__setattr__(self, "engine", "mjx" if impl == "jax" else impl)
         _c(1 <= len(self.angles_deg) <= 32 and all(-180 <= a <= 180 for a in self.angles_deg),
            "angles_deg", "1 to 32 angles in [-180, 180] deg", self.angles_deg)
         _c(0.01 <= self.speed <= 2.0, "speed", "in [0.01, 2] m/s", self.speed)
@@ -186,7 +198,9 @@ class PhysicsConfig:
         _c(len(self.slots) == 3 and all(isinstance(n, int) and 0 <= n <= 64 for n in self.slots)
            and sum(self.slots) >= 1, "slots", "3 integers (boxes, spheres, cylinders) in [0, 64], sum >= 1",
            self.slots)
-        _c(self.impl in IMPLS, "impl", " or ".join(f'"{i}"' for i in IMPLS), self.impl)
+        _c(self.engine in ENGINES, "engine", " or ".join(f'"{e}"' for e in ENGINES), self.engine)
+        _c(isinstance(self.robot, RobotConfig), "robot", "a RobotConfig", self.robot)
+        _c(0.01 <= self.max_object_size <= 10.0, "max_object_size", "in [0.01, 10] m", self.max_object_size)
         _c(isinstance(self.warp_contacts, int) and 8 <= self.warp_contacts <= 1024, "warp_contacts",
            "an integer in [8, 1024]", self.warp_contacts)
         for name in ("max_geom_pairs", "max_contact_points"):
@@ -311,7 +325,7 @@ def make_episode(scene: Scene, pose: jax.Array, angle: jax.Array, config: Physic
     a first simulation ran into without simulating them. Pure."""
     heading = pose[2] + angle
     # a pushed object runs ahead of the robot's front face and can hit objects up to its own size further on
-    reach = config.expected + 0.5 * RobotConfig().length + sc.SceneConfig().max_size
+    reach = config.expected + 0.5 * config.robot.length + config.max_object_size
     gap = corridor_distance(scene, pose, heading, reach)
     if force is not None:
         gap = jnp.where(force & scene.valid, gap - 1e3, gap)   # first, and among themselves by the corridor
@@ -377,10 +391,10 @@ def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) ->
     None. The MJX path compiles the template once and writes each episode into its leaves
     (`make_simulator`); the C reference compiles this XML per episode."""
     template = ep is None
-    impl = config.impl
-    con = lambda bit: _con(bit, impl)
+    engine = config.engine
+    con = lambda bit: _con(bit, engine)
     e = jax.tree.map(np.asarray, _template(config) if template else ep)
-    rl, rw, rh = RobotConfig().length, RobotConfig().width, RobotConfig().height
+    rl, rw, rh = config.robot.length, config.robot.width, config.robot.height
     half = float(e.room_size) / 2
     unit = cylinder_mesh_vertices(MESH_SEGMENTS)
     f = lambda v: " ".join(f"{x:.9g}" for x in np.ravel(v))
@@ -412,7 +426,7 @@ def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) ->
             geom = f'<geom name="obj{i}" type="box" size="{f(h)}" {con(_BOX)} {fr}/>'
         elif g == 1:
             geom = f'<geom name="obj{i}" type="sphere" size="{h[0]:.9g}" {con(_SPHERE)} {fr}/>'
-        elif impl == "warp":
+        elif engine == "warp":
             geom = f'<geom name="obj{i}" type="cylinder" size="{h[0]:.9g} {h[2]:.9g}" {con(_CYL)} {fr}/>'
         else:
             assets.append(f'<mesh name="cyl{i}" vertex="{f(unit * h)}"/>')
@@ -427,7 +441,7 @@ def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) ->
     acts = (servo("fwd", 400, config.drive_force) + servo("lat", 400, config.lateral_force)
             + servo("yaw", 20, config.turn_torque))
     custom = "".join(f'<numeric name="{n}" data="{getattr(config, n)}"/>'
-                     for n in ("max_geom_pairs", "max_contact_points") if getattr(config, n) > 0 and impl == "jax")
+                     for n in ("max_geom_pairs", "max_contact_points") if getattr(config, n) > 0 and engine == "mjx")
     return (f'<mujoco>\n<compiler inertiafromgeom="false"/>\n'
             f'<option timestep="{config.timestep}" solver="Newton" iterations="{config.iterations}" '
             f'ls_iterations="{2 * config.iterations}"/>\n'
@@ -476,16 +490,16 @@ def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0
     trace_every > 0 `simulate(ep) -> (Outcome, robot_xy (T, 2), object_xy (T, K, 2))` sampled every
     trace_every steps (world frame, m).
 
-    worlds: with `config.impl` "warp", the most episodes one call simulates at once (all vmapped axes
+    worlds: with `config.engine` "warp", the most episodes one call simulates at once (all vmapped axes
     together): MuJoCo Warp holds the contacts of every world in one buffer of worlds * warp_contacts,
     allocated here. A larger batch overflows it, and then every episode of that batch is flagged."""
     import mujoco
     from mujoco import mjx
-    warp = config.impl == "warp"
+    warp = config.engine == "warp"
     if warp and not worlds:
-        raise ValueError("make_simulator: impl 'warp' needs worlds (the batch size)")
+        raise ValueError("make_simulator: engine 'warp' needs worlds (the batch size)")
     mj = mujoco.MjModel.from_xml_string(episode_mjcf(None, config))
-    base = mjx.put_model(mj, impl=config.impl)
+    base = mjx.put_model(mj, impl=_MJX_IMPL[config.engine])
     k = config.k_objects
     group = config.slot_group
     gid = lambda n: mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, n)
@@ -598,7 +612,7 @@ def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0
 def make_labeller(config: PhysicsConfig = PhysicsConfig(), poses: int | None = None):
     """Returns `label(scene, pose) -> Outcome` with a leading action axis (len(config.angles_deg),), in the
     order of config.angles_deg (forward first). Pure; jit/vmap over (scene, pose) adds batch axes.
-    poses: with impl "warp", the most poses labelled at once (`make_simulator`'s worlds / actions)."""
+    poses: with engine "warp", the most poses labelled at once (`make_simulator`'s worlds / actions)."""
     simulate = make_simulator(config, worlds=poses and poses * len(config.angles_deg))
     angles = jnp.deg2rad(jnp.asarray(config.angles_deg, jnp.float32))
 
@@ -713,69 +727,3 @@ class ReferencePool:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-# ----------------------------------------------------------------------------------------------
-# `curiojax label`
-
-def label_command(args) -> int:
-    """`curiojax label`: the seven actions' labels of a JSON scene and pose as one JSON object on stdout,
-    and/or (--out) a picture of the simulated paths of a random (or the given) room and pose."""
-    import json
-    config = PhysicsConfig(slots=tuple(args.slots)) if args.slots else PhysicsConfig()
-    if args.scene:
-        if args.pose is None:
-            raise ConfigError("--pose X Y YAW must be given with --scene")
-        scene = sc.load_scene(args.scene)
-        pose = jnp.asarray(args.pose, jnp.float32)
-        half = float(scene.room_size) / 2
-        sc._check(bool(np.all(np.isfinite(args.pose))) and abs(args.pose[0]) < half and abs(args.pose[1]) < half,
-                  "--pose", f"finite, with |x|, |y| < {half} m (inside the room)", args.pose)
-    else:
-        if args.pose is not None:
-            raise ConfigError("--pose needs --scene (a random room draws its own pose)")
-        k_room, k_pose = jax.random.split(jax.random.PRNGKey(args.seed))
-        pose, scene = sc.place_robot(k_pose, sc.random_scene(k_room, sc.SceneConfig()))
-    angles = jnp.deg2rad(jnp.asarray(config.angles_deg, jnp.float32))
-    eps = jax.vmap(make_episode, in_axes=(None, None, 0, None))(scene, pose, angles, config)
-    simulate = make_simulator(config, trace_every=10 if args.out else 0)
-    result = jax.jit(jax.vmap(simulate))(eps)
-    out, trace = (result[0], result[1:]) if args.out else (result, None)
-    o = jax.tree.map(np.asarray, out)
-    actions = [{"angle_deg": float(a), "traversable": bool(o.traversable[i]),
-                "displacement": round(float(o.displacement[i]), 4), "expected": round(config.expected, 4),
-                "flagged": bool(o.flagged[i]), "contact": bool(o.contact[i])}
-               for i, a in enumerate(config.angles_deg)]
-    print(json.dumps({"actions": actions, "pose": [round(float(v), 6) for v in np.asarray(pose)],
-                      "slots": list(config.slots), "sim_time_s": float(o.sim_time[0]),
-                      "success_fraction": config.success_fraction}))
-    if args.out:
-        _draw_paths(args.out, scene, pose, eps, o, trace, config)
-    return 0
-
-
-def _draw_paths(path, scene, pose, eps, out, trace, config) -> None:
-    import io
-
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from curiojax.io import write_bytes_atomic
-    from curiojax.render import draw_room
-    robot_xy, obj_xy = (np.asarray(t) for t in trace)
-    fig, ax = plt.subplots(figsize=(6.5, 6.5))
-    draw_room(ax, scene, pose)
-    active = np.asarray(eps.active)
-    for i, angle in enumerate(config.angles_deg):
-        colour = "tab:green" if out.traversable[i] else ("tab:gray" if out.flagged[i] else "tab:red")
-        ax.plot(robot_xy[i, :, 0], robot_xy[i, :, 1], color=colour, lw=1.5)
-        ax.annotate(f"{angle:+.0f}", robot_xy[i, -1], fontsize=7, color=colour)
-        for k in np.flatnonzero(active[i] & (out.object_travel[i] > 0.01)):
-            ax.plot(obj_xy[i, :, k, 0], obj_xy[i, :, k, 1], color="k", lw=1, ls=":")
-    ax.set_title("simulated actions: green traversable, red blocked, grey flagged; dotted: pushed objects",
-                 fontsize=8)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    write_bytes_atomic(path, buf.getvalue())
-    print(f"wrote {path}", file=__import__("sys").stderr)

@@ -17,15 +17,15 @@ over the orderings. A figure is drawn only when its settings are present (at lea
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
 from pathlib import Path
 
 import numpy as np
 
-from curiojax.io import write_bytes_atomic, write_text_atomic
-from curiojax.scene import ConfigError
+from curiojax.errors import ConfigError
+from curiojax import plots
+from curiojax.io import save_figure, write_text_atomic
 
 FIG5_TAU = 0.5       # the paper's Fig. 5 varies n_bootstrap at this tau
 FIG6_NB = 50         # and Fig. 6 varies tau at this n_bootstrap
@@ -97,81 +97,6 @@ def figure_groups(cells: list[Cell]) -> dict[str, tuple[str, list[tuple[str, Cel
             out["rules"] = (f"Selection rules (n_bootstrap = {nb})",
                             [(cell_label(c).replace(f" nb={nb}", ""), c) for c in group])
     return out
-
-
-def _panels(n_actions: int):
-    # A bare Figure (Agg canvas), not pyplot: no global backend or figure registry to touch.
-    from matplotlib.figure import Figure
-    n = n_actions + 1 if n_actions > 1 else 1
-    cols = min(n, 4)
-    rows = -(-n // cols)
-    fig = Figure(figsize=(4.2 * cols, 3.4 * rows))
-    axes = fig.subplots(rows, cols, squeeze=False, sharey=True)
-    for ax in axes.ravel()[n:]:
-        ax.set_visible(False)
-    return fig, axes.ravel()[:n]
-
-
-def _panel_data(t: Table, x: np.ndarray):
-    """[(title, (C, O, Q) values)]: pooled first (when several actions), then each action."""
-    if len(t.actions) == 1:
-        return [(f"action {t.actions[0]}", x[:, 0])]
-    return [("all actions (mean)", x.mean(axis=1))] + [(f"action {a}", x[:, i]) for i, a in enumerate(t.actions)]
-
-
-def _save(fig, path: Path) -> None:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    write_bytes_atomic(path, buf.getvalue())
-
-
-def box_figure(t: Table, title: str, groups: list[tuple[str, Cell]], xlabel: str, path: Path) -> None:
-    """One group per cell, one box per checkpoint in the group, each box over the orderings."""
-    from matplotlib import colormaps
-    from matplotlib.patches import Rectangle
-    ci = {c: i for i, c in enumerate(t.cells)}
-    q = len(t.at)
-    colours = colormaps["viridis"](np.linspace(0.15, 0.85, q))
-    fig, axes = _panels(len(t.actions))
-    width = 0.8 / q
-    for ax, (name, x) in zip(axes, _panel_data(t, t.acc)):
-        for j in range(q):
-            pos = np.arange(len(groups)) + (j - (q - 1) / 2) * width
-            b = ax.boxplot([x[ci[c], :, j] for _, c in groups], positions=pos, widths=width * 0.9,
-                           patch_artist=True, manage_ticks=False, medianprops=dict(color="k"))
-            for patch in b["boxes"]:
-                patch.set_facecolor(colours[j])
-        ax.set_xticks(np.arange(len(groups)), [g for g, _ in groups], fontsize=8)
-        ax.set_title(name, fontsize=9)
-        ax.set_xlabel(xlabel, fontsize=8)
-        ax.grid(axis="y", alpha=0.3)
-    axes[0].set_ylabel("test accuracy")
-    handles = [Rectangle((0, 0), 1, 1, color=colours[j]) for j in range(q)]
-    fig.legend(handles, [f"{c}th interaction" for c in t.at], loc="upper right", fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0, 0.9, 0.95))
-    _save(fig, path)
-
-
-def curve_figure(t: Table, path: Path) -> None:
-    """Median and interquartile band over the orderings against interactions, one line per cell."""
-    from matplotlib import colormaps
-    colours = colormaps["tab20"](np.linspace(0, 1, max(len(t.cells), 2)))
-    fig, axes = _panels(len(t.actions))
-    for ax, (name, x) in zip(axes, _panel_data(t, t.acc)):
-        for i, c in enumerate(t.cells):
-            lo, med, hi = np.percentile(x[i], [25, 50, 75], axis=0)
-            ax.plot(t.at, med, color=colours[i], lw=1.2, label=cell_label(c))
-            ax.fill_between(t.at, lo, hi, color=colours[i], alpha=0.15, lw=0)
-        ax.set_title(name, fontsize=9)
-        ax.set_xlabel("interactions", fontsize=8)
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("test accuracy")
-    h, lab = axes[0].get_legend_handles_labels()
-    fig.legend(h, lab, loc="center right", fontsize=7)
-    fig.suptitle("Learning curves: median and interquartile range over the orderings")
-    fig.tight_layout(rect=(0, 0, 0.82, 0.95))
-    _save(fig, path)
 
 
 def _md_table(header: list[str], rows: list[list]) -> str:
@@ -263,10 +188,10 @@ def make_report(out_dir: str | Path) -> list[Path]:
     figs = figure_groups(res.cells)
     xlabels = dict(fig5="n_bootstrap", fig6="τ", rules="rule")
     for name, (title, groups) in figs.items():
-        box_figure(res, title, groups, xlabels[name], out / f"{name}.png")
+        save_figure(plots.box_figure(res, title, groups, xlabels[name]), out / f"{name}.png")
         written.append(out / f"{name}.png")
     if curves is not None:
-        curve_figure(curves, out / "curves.png")
+        save_figure(plots.curve_figure(curves, [cell_label(c) for c in curves.cells]), out / "curves.png")
         written.append(out / "curves.png")
 
     md = [f"# Sweep report: {out.name}\n"]

@@ -37,7 +37,8 @@ import math
 import jax
 import jax.numpy as jnp
 
-from curiojax.scene import BOX, SPHERE, Scene, _check, bounding_radius, centre, rotation
+from curiojax.errors import check
+from curiojax.scene import BOX, SPHERE, Scene, bounding_radius, centre, rotation
 
 _BIG = 1e6  # half-width of an unbounded slab (m)
 
@@ -62,19 +63,19 @@ class ScannerConfig:
     def __post_init__(self):
         for name in ("width", "height"):
             v = getattr(self, name)
-            _check(isinstance(v, int) and 2 <= v <= 8192, name, "an integer in [2, 8192]", v)
-        _check(0 < self.fov_deg <= 180.0, "fov_deg", "in (0, 180]", self.fov_deg)
-        _check(-90.0 < self.el_min_deg < self.el_max_deg < 90.0, "el_min_deg/el_max_deg",
+            check(isinstance(v, int) and 2 <= v <= 8192, name, "an integer in [2, 8192]", v)
+        check(0 < self.fov_deg <= 180.0, "fov_deg", "in (0, 180]", self.fov_deg)
+        check(-90.0 < self.el_min_deg < self.el_max_deg < 90.0, "el_min_deg/el_max_deg",
                "-90 < el_min_deg < el_max_deg < 90", (self.el_min_deg, self.el_max_deg))
-        _check(len(self.mount) == 3 and self.mount[2] > 0, "mount", "(x, y, z) with z > 0 m", self.mount)
-        _check(0.5 <= self.max_range <= 1000.0, "max_range", "in [0.5, 1000] m", self.max_range)
-        _check(0.0 <= self.noise <= 1.0, "noise", "in [0, 1] m", self.noise)
-        _check(self.downscale >= 1 and self.width % self.downscale == 0 and self.height % self.downscale == 0,
+        check(len(self.mount) == 3 and self.mount[2] > 0, "mount", "(x, y, z) with z > 0 m", self.mount)
+        check(0.5 <= self.max_range <= 1000.0, "max_range", "in [0.5, 1000] m", self.max_range)
+        check(0.0 <= self.noise <= 1.0, "noise", "in [0, 1] m", self.noise)
+        check(self.downscale >= 1 and self.width % self.downscale == 0 and self.height % self.downscale == 0,
                "downscale", "a positive divisor of width and height", self.downscale)
-        _check(self.tile >= 1 and self.width % self.tile == 0 and self.height % self.tile == 0,
+        check(self.tile >= 1 and self.width % self.tile == 0 and self.height % self.tile == 0,
                "tile", "a positive divisor of width and height", self.tile)
-        _check(self.candidates >= 1, "candidates", "at least 1", self.candidates)
-        _check(self.fallback_rays >= 0, "fallback_rays", "at least 0", self.fallback_rays)
+        check(self.candidates >= 1, "candidates", "at least 1", self.candidates)
+        check(self.fallback_rays >= 0, "fallback_rays", "at least 0", self.fallback_rays)
 
     @property
     def image_shape(self) -> tuple[int, int]:

@@ -28,19 +28,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from curiojax.errors import ConfigError, check
 from curiojax.io import write_text_atomic
 
 BOX, SPHERE, CYLINDER, LYING_CYLINDER = 0, 1, 2, 3
 KIND_NAMES = ("box", "sphere", "upright cylinder", "lying cylinder")
-
-
-class ConfigError(ValueError):
-    """A user-facing configuration error; the message names the field and its allowed range."""
-
-
-def _check(cond: bool, field: str, allowed: str, value) -> None:
-    if not cond:
-        raise ConfigError(f"{field} must be {allowed} (got {value!r})")
 
 
 @jax.tree_util.register_dataclass
@@ -91,16 +83,16 @@ class SceneConfig:
     gap: float = 0.02
 
     def __post_init__(self):
-        _check(1.0 <= self.room_size <= 100.0, "room_size", "in [1, 100] m", self.room_size)
-        _check(isinstance(self.n_objects, int) and 0 <= self.n_objects <= 10_000,
+        check(1.0 <= self.room_size <= 100.0, "room_size", "in [1, 100] m", self.room_size)
+        check(isinstance(self.n_objects, int) and 0 <= self.n_objects <= 10_000,
                "objects", "an integer in [0, 10000]", self.n_objects)
-        _check(0.01 <= self.min_size <= self.max_size, "min_size", "in [0.01, max_size] m", self.min_size)
-        _check(self.max_size <= self.room_size / 4, "max_size", "at most room_size/4", self.max_size)
-        _check(len(self.kind_weights) == 4 and min(self.kind_weights) >= 0 and sum(self.kind_weights) > 0,
+        check(0.01 <= self.min_size <= self.max_size, "min_size", "in [0.01, max_size] m", self.min_size)
+        check(self.max_size <= self.room_size / 4, "max_size", "at most room_size/4", self.max_size)
+        check(len(self.kind_weights) == 4 and min(self.kind_weights) >= 0 and sum(self.kind_weights) > 0,
                "kind_weights", "4 non-negative numbers with a positive sum", self.kind_weights)
-        _check(0.1 <= self.wall_height <= 10.0, "wall_height", "in [0.1, 10] m", self.wall_height)
-        _check(1 <= self.placement_tries <= 1024, "placement_tries", "in [1, 1024]", self.placement_tries)
-        _check(0.0 <= self.gap <= 1.0, "gap", "in [0, 1] m", self.gap)
+        check(0.1 <= self.wall_height <= 10.0, "wall_height", "in [0.1, 10] m", self.wall_height)
+        check(1 <= self.placement_tries <= 1024, "placement_tries", "in [1, 1024]", self.placement_tries)
+        check(0.0 <= self.gap <= 1.0, "gap", "in [0, 1] m", self.gap)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,9 +108,9 @@ class RobotConfig:
     def __post_init__(self):
         for name in ("length", "width", "height"):
             v = getattr(self, name)
-            _check(0.05 <= v <= 2.0, name, "in [0.05, 2] m", v)
-        _check(1 <= self.pose_tries <= 4096, "pose_tries", "in [1, 4096]", self.pose_tries)
-        _check(0.0 <= self.clearance <= 1.0, "clearance", "in [0, 1] m", self.clearance)
+            check(0.05 <= v <= 2.0, name, "in [0.05, 2] m", v)
+        check(1 <= self.pose_tries <= 4096, "pose_tries", "in [1, 4096]", self.pose_tries)
+        check(0.0 <= self.clearance <= 1.0, "clearance", "in [0, 1] m", self.clearance)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -244,17 +236,20 @@ def random_scene(key: jax.Array, config: SceneConfig = SceneConfig()) -> Scene:
     return dataclasses.replace(proto, xy=xy, valid=valid)
 
 
-def footprint_clear(scene: Scene, pose: jax.Array, robot: RobotConfig = RobotConfig()) -> jax.Array:
-    """() bool: the robot's rectangle at `pose` (x, y, yaw) lies inside the walls and keeps
-    `robot.clearance` from every valid object's footprint."""
+def footprint_clear(scene: Scene, pose: jax.Array, robot: RobotConfig = RobotConfig(),
+                    clearance: float | None = None) -> jax.Array:
+    """() bool: the robot's rectangle at `pose` (x, y, yaw) lies inside the walls and keeps `clearance`
+    (m; default `robot.clearance`) from every valid object's footprint. A negative clearance tolerates
+    that much overlap (a robot in contact after a stall)."""
+    clearance = robot.clearance if clearance is None else clearance
     hx, hy = 0.5 * robot.length, 0.5 * robot.width
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
     corners = jnp.array([[hx, hy], [hx, -hy], [-hx, hy], [-hx, -hy]])
     world = pose[:2] + corners @ jnp.array([[c, s], [-s, c]])
-    inside = jnp.all(jnp.abs(world) <= 0.5 * scene.room_size - robot.clearance)
+    inside = jnp.all(jnp.abs(world) <= 0.5 * scene.room_size - clearance)
     fyaw, fhx, fhy, frho = footprint(scene)
     gap = footprints_gap(pose[:2], pose[2], hx, hy, 0.0, scene.xy, fyaw, fhx, fhy, frho)
-    return inside & jnp.all((gap >= robot.clearance) | ~scene.valid)
+    return inside & jnp.all((gap >= clearance) | ~scene.valid)
 
 
 def random_pose(key: jax.Array, scene: Scene, robot: RobotConfig = RobotConfig()) -> tuple[jax.Array, jax.Array]:
@@ -287,10 +282,10 @@ def scene_from_dict(data: dict, n_slots: int | None = None, wall_height: float =
         objects = list(data.get("objects", []))
     except (KeyError, TypeError, ValueError) as e:
         raise ConfigError(f"scene must have room.size (a number, m) and an objects list ({e})") from None
-    _check(room > 0, "room.size", "a positive number of metres", room)
+    check(room > 0, "room.size", "a positive number of metres", room)
     # At least one (empty) slot: an empty room keeps the object arrays' shapes non-degenerate.
     n = max(len(objects), 1) if n_slots is None else n_slots
-    _check(n >= max(len(objects), 1), "n_slots", f"at least max(1, {len(objects)}), the objects of the scene", n)
+    check(n >= max(len(objects), 1), "n_slots", f"at least max(1, {len(objects)}), the objects of the scene", n)
     kind = np.zeros(n, np.int32)
     size = np.full((n, 3), 0.1, np.float32)
     xy = np.zeros((n, 2), np.float32)
@@ -299,12 +294,12 @@ def scene_from_dict(data: dict, n_slots: int | None = None, wall_height: float =
     for i, obj in enumerate(objects):
         where = f"objects[{i}]"
         name = obj.get("kind")
-        _check(name in _JSON_KINDS, f"{where}.kind", "one of box, sphere, cylinder", name)
+        check(name in _JSON_KINDS, f"{where}.kind", "one of box, sphere, cylinder", name)
         s = [float(v) for v in obj.get("size", [])]
         want = {"box": 3, "sphere": 1, "cylinder": 2}[name]
-        _check(len(s) == want and all(v > 0 for v in s), f"{where}.size", f"{want} positive numbers (m)", s)
+        check(len(s) == want and all(v > 0 for v in s), f"{where}.size", f"{want} positive numbers (m)", s)
         p = [float(v) for v in obj.get("xy", [])]
-        _check(len(p) == 2, f"{where}.xy", "2 numbers (m)", p)
+        check(len(p) == 2, f"{where}.xy", "2 numbers (m)", p)
         kind[i] = _JSON_KINDS[name]
         if name == "cylinder" and obj.get("lying", False):
             kind[i] = LYING_CYLINDER

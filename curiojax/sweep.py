@@ -28,7 +28,6 @@ import csv
 import dataclasses
 import functools
 import hashlib
-import importlib.metadata
 import io
 import json
 import math
@@ -41,17 +40,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from curiojax.errors import ConfigError
 from curiojax import config as cf
 from curiojax import learner, relief
 from curiojax.grid import LearnData, run_grid, scale_stats
-from curiojax.io import savez_atomic, write_text_atomic
-from curiojax.scene import ConfigError
+from curiojax.io import device_info, package_versions, savez_atomic, write_text_atomic
 
 RESULT_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "checkpoint", "accuracy", "candidates_used",
                   "reached")
 CURVE_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "interactions", "accuracy", "reached")
 CEILING_COLUMNS = ("action", "accuracy", "train_accuracy", "features", "candidates", "converged", "majority")
-PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax", "matplotlib", "curiojax")
 _PART_FIELDS = ("accuracy", "reached", "consumed", "interactions", "candidates", "selected")
 
 
@@ -329,22 +327,6 @@ def _load_part(path: Path, run_hash: str) -> dict | None:
             return {k: z[k] for k in z.files if k != "hash"}
     except (OSError, ValueError, KeyError):
         return None
-
-
-def package_versions() -> dict[str, str | None]:
-    out = {}
-    for p in PACKAGES:
-        try:
-            out[p] = importlib.metadata.version(p)
-        except importlib.metadata.PackageNotFoundError:
-            out[p] = None
-    out["python"] = sys.version.split()[0]
-    return out
-
-
-def device_info() -> dict:
-    dev = jax.devices()[0]
-    return dict(platform=dev.platform, device_kind=dev.device_kind, device_count=jax.device_count())
 
 
 def format_tau(t: float) -> str:

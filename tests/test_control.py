@@ -227,10 +227,10 @@ def test_oracle_pushes_a_sphere_avoids_a_box_and_turns_when_boxed_in(runs):
 
 
 def test_oracle_with_warp_physics_takes_the_same_actions(runs):
-    """The oracle's wander with MuJoCo Warp physics (its own model, `PhysicsConfig.impl` "warp") in the
+    """The oracle's wander with MuJoCo Warp physics (its own model, `PhysicsConfig.engine` "warp") in the
     sphere and box rooms: the same afforded actions, choices and outcomes as with MJX-JAX."""
     pytest.importorskip("warp")
-    cfg = dataclasses.replace(CFG, physics=dataclasses.replace(CFG.physics, impl="warp"))
+    cfg = dataclasses.replace(CFG, physics=dataclasses.replace(CFG.physics, engine="warp"))
     traj = C.run_rooms(cfg, "oracle", None, stack(SPHERE_AHEAD, BOX_AHEAD), jnp.stack([POSE, POSE]),
                        jnp.stack([KEY, jax.random.key(5)]))
     for r, name in enumerate(("sphere", "box")):

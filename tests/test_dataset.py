@@ -230,9 +230,9 @@ def test_real_physics_end_to_end_mjx_and_c_engines(tmp_path, capsys):
     total = ds.y_train.size + ds.y_test.size
     assert agree >= 0.9 * total, (agree, total)  # 35 of 35 when written (boxes only: no oblique cylinders)
     assert 0 < ds.y_train.sum() + ds.y_test.sum() < total  # both labels occur: the agreement is not trivial
-    if ph.warp_installed():  # MuJoCo Warp: its own model (impl in the hash), same rule
+    if ph.warp_installed():  # MuJoCo Warp: its own model (physics.engine in the hash), same rule
         w_cfg = dataclasses.replace(cfg, engine="warp")
-        assert w_cfg.physics.impl == "warp"
+        assert w_cfg.physics.engine == "warp"
         dw = D.load_dataset(D.build_dataset(w_cfg, tmp_path, progress=False))
         assert dw.labeller == "warp" and np.array_equal(dw.X_train, ds.X_train)
         agree_w = int((dw.y_train == ds.y_train).sum() + (dw.y_test == ds.y_test).sum())

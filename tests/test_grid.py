@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from curiojax.grid import GridConfig, LearnData, Setting, run_grid, summary
-from curiojax.scene import ConfigError
+from curiojax.errors import ConfigError
 
 SETTINGS = (Setting("curious", 20, 0.5), Setting("curious", 40, 0.5), Setting("curious", 40, 0.0),
             Setting("curious", 40, math.inf), Setting("random", 40, math.inf), Setting("lasvm", 20, math.inf))

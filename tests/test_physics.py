@@ -51,13 +51,13 @@ CASES = [
 ]
 
 
-@pytest.fixture(scope="module", params=ph.IMPLS)
+@pytest.fixture(scope="module", params=ph.ENGINES)
 def mjx_outcomes(request):
-    """(config, episodes, outcomes) of every canonical case, for each MJX implementation: "jax", and
+    """(config, episodes, outcomes) of every canonical case, for each MJX engine: "mjx", and
     "warp" (MuJoCo Warp, its own model without mesh twins; skipped without warp-lang)."""
     if request.param == "warp":
         pytest.importorskip("warp")
-    cfg = dataclasses.replace(CFG, impl=request.param)
+    cfg = dataclasses.replace(CFG, engine=request.param)
     n = len(CASES) + 3
     simulate = jax.jit(jax.vmap(ph.make_simulator(cfg, worlds=n if request.param == "warp" else None)))
     eps = [ph.make_episode(s, POSE, jnp.float32(math.radians(a)), CFG) for _, s, a, _ in CASES]

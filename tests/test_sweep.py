@@ -13,7 +13,7 @@ import pytest
 from curiojax import cli, config, report, sweep
 from curiojax.grid import LearnData, Setting
 from curiojax.benchmarks import scale
-from curiojax.scene import ConfigError
+from curiojax.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 N, N_TEST, D = 120, 60, 50

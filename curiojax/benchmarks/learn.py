@@ -21,7 +21,7 @@ import jax
 import numpy as np
 
 from curiojax.grid import PAPER_SETTINGS, GridConfig, LearnData, run_grid
-from curiojax.io import write_text_atomic
+from curiojax.io import device_info, write_text_atomic
 
 FULL = dict(n_pool=3000, n_test=2000, n_features=35_100, n_select=2500, n_actions=7, n_orderings=10)
 QUICK = dict(n_pool=400, n_test=200, n_features=600, n_select=100, n_actions=2, n_orderings=2)
@@ -102,14 +102,15 @@ def time_sklearn(X, y, X_test, y_test, cfg: GridConfig) -> dict:
                 candidates_per_s=len(per_cell) * n / sum(per_cell))
 
 
-def main(args) -> int:
-    sizes = QUICK if args.quick else FULL
+def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = None) -> int:
+    """Times the paper grid and its scikit-learn baseline; writes out_dir/learn-<tag>.json."""
+    sizes = QUICK if quick else FULL
     device = jax.devices()[0]
     on_cpu = device.platform == "cpu"
     X, y, X_test, y_test = synthetic(sizes["n_pool"], sizes["n_test"], sizes["n_features"], sizes["n_actions"])
     cfg = GridConfig(settings=PAPER_SETTINGS, n_orderings=sizes["n_orderings"], n_select=sizes["n_select"])
     data = LearnData.create(X, y, X_test, y_test)
-    run_cfg = dataclasses.replace(cfg, n_orderings=1) if on_cpu and not args.quick else cfg
+    run_cfg = dataclasses.replace(cfg, n_orderings=1) if on_cpu and not quick else cfg
     jax_fig = time_jax(data, run_cfg)
     grid_s = cfg.n_orderings * len(cfg.settings) * sizes["n_actions"] * sizes["n_pool"] / jax_fig["candidates_per_s"]
     jax_fig["paper_grid_s"] = grid_s if run_cfg is cfg else None
@@ -117,9 +118,8 @@ def main(args) -> int:
     base = time_sklearn(X, y, X_test, y_test, cfg)
     ratio = jax_fig["candidates_per_s"] / base["candidates_per_s"] if base["measured"] else None
     out = dict(
-        benchmark="learn", quick=bool(args.quick),
-        device=dict(platform=device.platform, kind=device.device_kind, jax=jax.__version__,
-                    cpu=platform.processor() or platform.machine()),
+        benchmark="learn", quick=bool(quick),
+        device=dict(device_info(), cpu=platform.processor() or platform.machine()),
         sizes=dict(sizes, settings=len(cfg.settings), checkpoints=len(cfg.checkpoints),
                    reprocess=cfg.svm.reprocess),
         jax=jax_fig, sklearn_loop=base, speedup_vs_sklearn_loop=ratio,
@@ -127,8 +127,8 @@ def main(args) -> int:
         note=("baseline measured on this machine's CPU; on an accelerator the ratio compares it with the "
               "accelerator" if base["measured"] else "baseline not measured"),
     )
-    tag = args.tag or ("cpu" if on_cpu else "gpu")
-    path = write_text_atomic(Path(args.out_dir) / f"learn-{tag}.json", json.dumps(out, indent=2) + "\n")
+    tag = tag or ("cpu" if on_cpu else "gpu")
+    path = write_text_atomic(Path(out_dir) / f"learn-{tag}.json", json.dumps(out, indent=2) + "\n")
     print(f"{path}: {jax_fig['candidates_per_s']:.3g} learner-candidates/s on {device.device_kind}"
           + (f", {ratio:.0f}x the scikit-learn loop" if ratio else ", baseline not measured"))
     return 0

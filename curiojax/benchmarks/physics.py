@@ -1,6 +1,6 @@
 """`curiojax bench physics`: episodes/s and env-steps/s of the MJX labeller (`make_simulator`, K objects,
 one (room, pose, action) per episode) at several batch sizes, for each MJX implementation asked for
-(`--impl jax warp`: the same episodes, side by side, with the ratio and the label agreement to the first),
+(`--engine mjx warp`: the same episodes, side by side, with the ratio and the label agreement to the first),
 the compile time, where a step's time goes (MJX-JAX: collision alone against the whole step; MuJoCo
 Warp, on a GPU: each stage of its step, `warp_step_breakdown`), and the label statistics of the batch:
 traversable rate per action, per kind of the object the robot touched first, and the share of flagged
@@ -19,8 +19,7 @@ import numpy as np
 
 from curiojax import physics as ph
 from curiojax import scene as sc
-from curiojax.benchmarks.scan import device_info
-from curiojax.io import write_text_atomic
+from curiojax.io import device_info, write_text_atomic
 
 
 def random_rooms(n: int, config: ph.PhysicsConfig, seed: int = 0):
@@ -85,7 +84,7 @@ def _c_pair(args):
 
 
 def agreement(n: int, config: ph.PhysicsConfig, out: ph.Outcome, scenes, poses) -> dict:
-    """On the first n episodes of the rooms (`random_rooms`) that gave `out`: MJX (config.impl) against C
+    """On the first n episodes of the rooms (`random_rooms`) that gave `out`: MJX (config.engine) against C
     mj_step on the same model, and the configured slots against every object of the room (both by C)."""
     import multiprocessing
     n = min(n, len(out.flagged))
@@ -106,7 +105,7 @@ def agreement(n: int, config: ph.PhysicsConfig, out: ph.Outcome, scenes, poses) 
 
 def warp_step_breakdown(config: ph.PhysicsConfig, ep: ph.Episode, worlds: int,
                         steps: int | None = None) -> dict:
-    """Where a MuJoCo Warp step's time goes: one episode's model (`episode_mjcf`, impl "warp") stepped
+    """Where a MuJoCo Warp step's time goes: one episode's model (`episode_mjcf`, engine "warp") stepped
     directly by mujoco_warp in `worlds` identical worlds, its controls applied, every stage timed by
     mujoco_warp's own CUDA events (`EventTracer`). Milliseconds per step, averaged over the episode's
     steps, for the step's stages and, one level down, theirs. GPU only (the events are CUDA's)."""
@@ -114,7 +113,7 @@ def warp_step_breakdown(config: ph.PhysicsConfig, ep: ph.Episode, worlds: int,
     import warp as wp
     from mujoco.mjx.third_party import mujoco_warp as mjw
     from mujoco.mjx.third_party.mujoco_warp._src.warp_util import EventTracer
-    config = dataclasses.replace(config, impl="warp")
+    config = dataclasses.replace(config, engine="warp")
     e = jax.tree.map(np.asarray, ep)
     mj = mujoco.MjModel.from_xml_string(ph.episode_mjcf(e, config))
     md = mujoco.MjData(mj)
@@ -158,51 +157,53 @@ def warp_step_breakdown(config: ph.PhysicsConfig, ep: ph.Episode, worlds: int,
                     "mujoco_warp called directly, not through MJX-JAX, and synchronised after each step"}
 
 
-def main(args) -> int:
-    impls = list(getattr(args, "impl", None) or ["jax"])
+def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = None,
+        batches: list[int] | None = None, engines: list[str] | None = None) -> int:
+    """Times the labeller at `batches` (default 256 4096 16384 on a GPU, 64 on a CPU; 16 with quick) for
+    each of `engines` (default ["mjx"]) and writes out_dir/physics-<tag>.json (tag: default gpu / cpu)."""
+    engines = list(engines or ["mjx"])
     info = device_info()
     on_gpu = info["platform"] == "gpu"
-    batches = [16] if args.quick else ([256, 4096, 16384] if on_gpu else [64])
-    batches = list(getattr(args, "batches", None) or batches)
+    batches = list(batches or ([16] if quick else ([256, 4096, 16384] if on_gpu else [64])))
     config = ph.PhysicsConfig()
     result = {"benchmark": "physics", "device": info, "config": {"slots": list(config.slots), "max_geom_pairs": config.max_geom_pairs,
               "max_contact_points": config.max_contact_points, "warp_contacts": config.warp_contacts,
               "n_steps": config.n_steps, "timestep": config.timestep, "solver": f"Newton x{config.iterations}",
-              "angles_deg": list(config.angles_deg)}, "impls": impls, "rows": []}
-    tag = args.tag or ("gpu" if on_gpu else "cpu")
-    path = os.path.join(args.out_dir, f"physics-{tag}.json")
-    last = {}  # impl -> (outcome, rooms, episodes, seconds) of its largest batch that ran
+              "angles_deg": list(config.angles_deg)}, "engines": engines, "rows": []}
+    tag = tag or ("gpu" if on_gpu else "cpu")
+    path = os.path.join(out_dir, f"physics-{tag}.json")
+    last = {}  # engine -> (outcome, rooms, episodes, seconds) of its largest batch that ran
     for b in batches:
         rooms = random_rooms(b, config)
         eps = room_episodes(*rooms, b, config)
-        for impl in impls:  # side by side: the same episodes for every implementation
-            cfg = dataclasses.replace(config, impl=impl)
-            fn = jax.jit(jax.vmap(ph.make_simulator(cfg, worlds=b if impl == "warp" else None)))
+        for engine in engines:  # side by side: the same episodes for every implementation
+            cfg = dataclasses.replace(config, engine=engine)
+            fn = jax.jit(jax.vmap(ph.make_simulator(cfg, worlds=b if engine == "warp" else None)))
             try:
                 t0 = time.perf_counter()
                 first_out = jax.block_until_ready(fn(eps))
                 first = time.perf_counter() - t0
                 sec, out = _timed(fn, eps, repeats=1 if not on_gpu else 2)
             except Exception as e:  # out of device memory at this batch size: record and stop growing
-                result["rows"].append({"impl": impl, "batch": b, "error": f"{type(e).__name__}: {str(e)[:200]}"})
+                result["rows"].append({"engine": engine, "batch": b, "error": f"{type(e).__name__}: {str(e)[:200]}"})
                 print(json.dumps(result["rows"][-1]))
                 continue
-            row = {"impl": impl, "batch": b, "seconds_per_batch": sec, "episodes_per_s": b / sec,
+            row = {"engine": engine, "batch": b, "seconds_per_batch": sec, "episodes_per_s": b / sec,
                    "env_steps_per_s": b * config.n_steps / sec, "first_call_s": first,
                    "flagged_share": float(np.asarray(out.flagged).mean()),
                    "traversable_rate": float(np.asarray(out.traversable).mean()),
                    # Warp appends contacts with atomics: on a GPU their order, hence the sums, may vary
                    "repeat_bitwise_identical": _same(first_out, out)}
-            if impl != impls[0] and impls[0] in last and len(last[impls[0]][2].turn) == b:
-                ref = last[impls[0]][0]
-                row[f"ratio_to_{impls[0]}"] = last[impls[0]][3] / sec
+            if engine != engines[0] and engines[0] in last and len(last[engines[0]][2].turn) == b:
+                ref = last[engines[0]][0]
+                row[f"ratio_to_{engines[0]}"] = last[engines[0]][3] / sec
                 ok = ~np.asarray(out.flagged) & ~np.asarray(ref.flagged)
-                row[f"label_agreement_with_{impls[0]}"] = float((np.asarray(out.traversable) == np.asarray(ref.traversable))[ok].mean())
+                row[f"label_agreement_with_{engines[0]}"] = float((np.asarray(out.traversable) == np.asarray(ref.traversable))[ok].mean())
             result["rows"].append(row)
             print(json.dumps(row), flush=True)
-            last[impl] = (out, rooms, eps, sec)
+            last[engine] = (out, rooms, eps, sec)
             write_text_atomic(path, json.dumps(result, indent=1))  # a run cut short keeps its rows
-        if any(r.get("seconds_per_batch", 0) > 120 for r in result["rows"][-len(impls):]):
+        if any(r.get("seconds_per_batch", 0) > 120 for r in result["rows"][-len(engines):]):
             break  # the next batch would run past the device's 10-minute command limit
     if not on_gpu and last:
         # The CPU engine of the datasets: C mj_step over the host's cores, the last batch's episodes.
@@ -219,16 +220,16 @@ def main(args) -> int:
                               f"ratio_to_{next(iter(last))}_same_batch": sec0 / sec}
         print(json.dumps(result["c_engine"]), flush=True)
         write_text_atomic(path, json.dumps(result, indent=1))
-    n_agree = 16 if args.quick else (448 if on_gpu else 84)
+    n_agree = 16 if quick else (448 if on_gpu else 84)
     # Written after each stage: a run cut short by the device's time limit keeps what it finished.
-    result["labels"] = {impl: label_stats(out, dataclasses.replace(config, impl=impl)) for impl, (out, *_) in last.items()}
+    result["labels"] = {engine: label_stats(out, dataclasses.replace(config, engine=engine)) for engine, (out, *_) in last.items()}
     print(json.dumps(result["labels"]))
     write_text_atomic(path, json.dumps(result, indent=1))
     result["agreement"] = {}
-    for impl, (out, (scenes, poses), _, _) in last.items():
-        cfg = dataclasses.replace(config, impl=impl)
-        result["agreement"][impl] = agreement(min(n_agree, len(out.flagged)), cfg, out, scenes, poses)
-        print(json.dumps({impl: result["agreement"][impl]}))
+    for engine, (out, (scenes, poses), _, _) in last.items():
+        cfg = dataclasses.replace(config, engine=engine)
+        result["agreement"][engine] = agreement(min(n_agree, len(out.flagged)), cfg, out, scenes, poses)
+        print(json.dumps({engine: result["agreement"][engine]}))
         write_text_atomic(path, json.dumps(result, indent=1))
     if on_gpu and "warp" in last:
         out, _, eps, _ = last["warp"]
@@ -238,7 +239,7 @@ def main(args) -> int:
                                                             len(eps.turn))
         print(json.dumps(result["warp_step_breakdown"]))
         write_text_atomic(path, json.dumps(result, indent=1))
-    if "jax" not in impls:
+    if "mjx" not in engines:
         print(f"wrote {path}")
         return 0
     # where the time goes (MJX-JAX): the collision stage alone against a whole step

@@ -20,9 +20,8 @@ import jax
 
 from curiojax import config, dataset
 from curiojax.benchmarks.learn import synthetic
-from curiojax.benchmarks.scan import device_info
 from curiojax.grid import LearnData, run_grid
-from curiojax.io import write_text_atomic
+from curiojax.io import device_info, write_text_atomic
 
 # sweeps/dense.toml's cells (tests/test_sweep.py checks that the file parses to them)
 DENSE_TAUS = (0.02, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.25, 1.5, 2.0, 3.0, 5.0,
@@ -48,17 +47,18 @@ def grid_config(quick: bool) -> config.LearnConfig:
     return DENSE
 
 
-def main(args) -> int:
-    sizes = QUICK if args.quick else FULL
+def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = None) -> int:
+    """Times the dense grid and the data step over 1, 2, 4, ... devices; writes out_dir/scale-<tag>.json."""
+    sizes = QUICK if quick else FULL
     devices = jax.devices()
     info = device_info()
     info["devices"] = [f"{d.platform}:{d.id} {d.device_kind}" for d in devices]
-    learn = grid_config(args.quick)
+    learn = grid_config(quick)
     X, y, Xt, yt = synthetic(sizes["n_pool"], sizes["n_test"], sizes["n_features"], 7)
     data = LearnData.create(X, y, Xt, yt)
     gcfg = learn.grid(sizes["n_features"])
-    tag = args.tag or f"{info['platform']}-{len(devices)}dev"
-    path = os.path.join(args.out_dir, f"scale-{tag}.json")
+    tag = tag or f"{info['platform']}-{len(devices)}dev"
+    path = os.path.join(out_dir, f"scale-{tag}.json")
     result = {"benchmark": "scale", "device": info,
               "grid": {"learners": 7 * gcfg.n_orderings * len(gcfg.settings), "orderings": gcfg.n_orderings,
                        "cells": len(gcfg.settings), "pool": sizes["n_pool"], "test": sizes["n_test"],

@@ -6,22 +6,15 @@ from __future__ import annotations
 import concurrent.futures
 import json
 import os
-import platform
 import time
 
 import jax
 import numpy as np
 
 from curiojax import scene as sc
-from curiojax.io import write_text_atomic
+from curiojax.io import device_info, write_text_atomic
 from curiojax.mjcf import scene_to_mjcf
 from curiojax.scanner import ScannerConfig, grid_world_directions, scan_raw, sensor_origin
-
-
-def device_info() -> dict:
-    dev = jax.devices()[0]
-    return {"platform": dev.platform, "device_kind": dev.device_kind, "device_count": jax.device_count(),
-            "host_cpus": os.cpu_count(), "jax": jax.__version__, "python": platform.python_version()}
 
 
 def _timed(fn, *args, repeats: int):
@@ -115,11 +108,12 @@ def bench_mj_multiray(cfg: ScannerConfig, threads: int) -> dict:
             "ratio_ours_to_mj_multiRay": sec / ours_sec}
 
 
-def main(args) -> int:
+def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = None) -> int:
+    """Times the scanner and its baselines; writes out_dir/scan-<tag>.json."""
     cfg = ScannerConfig(noise=0.0)
     info = device_info()
     on_gpu = info["platform"] == "gpu"
-    batches = [1, 4] if args.quick else [1, 64, 1024]
+    batches = [1, 4] if quick else [1, 64, 1024]
     result = {"benchmark": "scan", "device": info, "scanner": {"width": cfg.width, "height": cfg.height,
               "tile": cfg.tile, "candidates": cfg.candidates, "objects": 100, "room_size": 3.0}, "ours": []}
     for b in batches:
@@ -128,13 +122,13 @@ def main(args) -> int:
         row["chunk"] = min(chunk, b)
         result["ours"].append(row)
         print(json.dumps(row))
-    result["mjx_ray"] = bench_mjx_ray(cfg, 256 if args.quick else (65536 if on_gpu else 2048))
+    result["mjx_ray"] = bench_mjx_ray(cfg, 256 if quick else (65536 if on_gpu else 2048))
     print(json.dumps(result["mjx_ray"]))
     result["ratio_ours_to_mjx_ray"] = result["mjx_ray"]["same_scene_ours_rays_per_s"] / result["mjx_ray"]["rays_per_s"]
     threads = os.cpu_count() if not on_gpu else 1
     result["mj_multiRay"] = bench_mj_multiray(cfg, min(threads, 16))
     print(json.dumps(result["mj_multiRay"]))
-    tag = args.tag or ("gpu" if on_gpu else "cpu")
-    path = write_text_atomic(os.path.join(args.out_dir, f"scan-{tag}.json"), json.dumps(result, indent=1))
+    tag = tag or ("gpu" if on_gpu else "cpu")
+    path = write_text_atomic(os.path.join(out_dir, f"scan-{tag}.json"), json.dumps(result, indent=1))
     print(f"wrote {path}")
     return 0

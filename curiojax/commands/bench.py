@@ -1,0 +1,14 @@
+"""`curiojax bench NAME`: one benchmark of `curiojax.benchmarks`, its JSON under --out-dir."""
+from __future__ import annotations
+
+import importlib
+
+NAMES = ("scan", "learn", "physics", "scale")
+
+
+def main(args) -> int:
+    module = importlib.import_module(f"curiojax.benchmarks.{args.name}")
+    kwargs = dict(out_dir=args.out_dir, quick=args.quick, tag=args.tag)
+    if args.name == "physics":
+        kwargs.update(batches=args.batches, engines=args.engine)
+    return module.run(**kwargs)
