@@ -27,7 +27,7 @@ from curiojax.io import device_info  # noqa: E402
 from curiojax.grid import run_grid  # noqa: E402
 from curiojax.io import write_text_atomic  # noqa: E402
 
-TARGET_S = 60.0  # issue 5: the whole paper, data included, on one H100
+TARGET_S = 60.0  # the target: the whole paper, data included, on one H100
 
 
 def _first_batch_excess(seconds: list[float]) -> float | None:
@@ -98,7 +98,7 @@ def main() -> int:
               "data": {"train": int(data.X_train.shape[0]), "test": int(data.X_test.shape[0]),
                        "features": int(data.X_train.shape[1]), "actions": int(data.y_train.shape[0]),
                        "engine": dcfg.engine, "batch": dcfg.batch, "config_hash": dataset.config_hash(dcfg)},
-              "grid": {"cells": len(gcfg.settings), "orderings": gcfg.n_orderings, "m": gcfg.n_select},
+              "grid": {"cells": len(gcfg.cells), "orderings": gcfg.orderings, "m": gcfg.n_select},
               "wall_s": {"imports": t_imports, "data": t_data, "sweep": t_sweep, "report": t_report,
                          "total": total},
               "parts_s": parts, "grid_warm_s": grid_warm, "ceiling_warm_s": ceiling_warm,

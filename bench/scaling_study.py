@@ -24,7 +24,7 @@ from curiojax.dataset import load_dataset
 from curiojax.io import write_text_atomic
 from curiojax.sweep import majority_rate
 
-SETTINGS = grid.PAPER_SETTINGS
+SETTINGS = grid.PAPER_CELLS
 
 
 def sklearn_reference(ds, orderings: int, sizes, seed: int) -> dict:
@@ -84,13 +84,13 @@ def main() -> int:
     n = ds.X_train.shape[0]
     report_at = tuple(c for c in (25, 100, 250, 400) if c < n)
     for scaling in args.scalings:
-        cfg = grid.GridConfig(settings=SETTINGS, n_orderings=args.orderings, report_at=report_at,
+        cfg = grid.GridConfig(cells=SETTINGS, orderings=args.orderings, checkpoints=report_at,
                               curve_every=max(report_at), scaling=scaling)
         t0 = time.perf_counter()
         res = jax.block_until_ready(grid.run_grid(data, cfg, jax.random.key(0)))
         acc = np.asarray(res.accuracy)                     # (A, O, S, Q)
         reached = np.asarray(res.reached)
-        q = [cfg.checkpoints.index(c) for c in report_at]
+        q = [cfg.score_at.index(c) for c in report_at]
         cells = []
         for si, s in enumerate(SETTINGS):
             cells.append({"n_bootstrap": s.n_bootstrap, "tau": "inf" if math.isinf(s.tau) else s.tau,

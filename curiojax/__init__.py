@@ -5,7 +5,7 @@ and the learning core relief -> learner -> grid.
 """
 from curiojax.errors import ConfigError
 from curiojax.featurize import FeatureConfig, features, n_features, normals
-from curiojax.grid import GridConfig, LearnData, Setting, run_grid
+from curiojax.grid import Cell, GridConfig, LearnData, Setting, run_grid
 from curiojax.learner import SVMConfig, fit_online
 from curiojax.perception import Observations, PerceptionConfig, make_perceive_batch, perceive
 from curiojax.relief import relieff
@@ -14,7 +14,7 @@ from curiojax.scene import (RobotConfig, Scene, SceneConfig, load_scene, place_r
                             random_scene, save_scene)
 
 __all__ = [
-    "ConfigError", "FeatureConfig", "GridConfig", "LearnData", "Observations", "PerceptionConfig", "RobotConfig",
+    "Cell", "ConfigError", "FeatureConfig", "GridConfig", "LearnData", "Observations", "PerceptionConfig", "RobotConfig",
     "SVMConfig", "ScannerConfig", "Scene", "SceneConfig", "Setting", "cast_rays", "features", "fit_online",
     "load_scene", "make_perceive_batch", "n_features", "normals", "perceive", "place_robot", "random_pose",
     "random_scene", "relieff", "run_grid", "save_scene", "scan", "scan_raw",

@@ -60,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", choices=BENCHMARKS)
     p.add_argument("--out-dir", default="results/bench", help="folder for the JSON result")
     p.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
-    p.add_argument("--tag", default=None, help="suffix of the JSON file name (default: the device kind)")
+    p.add_argument("--tag", default=None, help="suffix of the JSON file name (default: cpu or gpu; scale: <platform>-<N>dev)")
     p.add_argument("--batches", type=int, nargs="+", default=None,
                    help="physics: the batch sizes to time (default 256 4096 16384 on a GPU, 64 on a CPU)")
     p.add_argument("--engine", "--impl", dest="engine", nargs="+", type=_engine, choices=("mjx", "warp"),
@@ -68,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
                                       "(default mjx; warp needs warp-lang; --impl and 'jax' are older spellings)")
     p.set_defaults(func=_command("bench"))
 
-    p = sub.add_parser("run", help="a sweep file end to end: data, sweep, report (see README: Sweep files)")
+    p = sub.add_parser("run", help="a sweep file end to end: data, sweep, report (keys: sweeps/README.md)")
     p.add_argument("config", help="sweep TOML file, e.g. sweeps/quick.toml")
     p.add_argument("--out", help="results folder (default: results/<config stem>)")
     p.add_argument("--cache", default="results/cache", help="dataset cache folder")

@@ -1,6 +1,6 @@
 """Sweep files: a TOML file with a [data] and a [learn] table, parsed into frozen, validated dataclasses.
 
-The keys, their meaning and range are listed in the README ("Sweep files"). Every user error -- an
+The keys, their meaning and range live on the dataclasses (`curiojax.spec`; table: sweeps/README.md). Every user error -- an
 unknown key or table, a wrong type, a value out of range, a file that is missing or not TOML -- is a
 `ConfigError` with one line naming the key (`learn.tau[2]`, `learn.grid[1].n_bootstrap[0]`) and what is
 allowed, raised before anything is written.
@@ -21,25 +21,19 @@ from pathlib import Path
 from typing import Any
 
 from curiojax import learner
-from curiojax.grid import SCALINGS, GridConfig, Setting
+from curiojax.dataset import ENGINES, DataConfig  # noqa: F401 (ENGINES: [data] engine's values)
 from curiojax.errors import ConfigError, check
+from curiojax.grid import SCALINGS, Cell, GridConfig
+from curiojax.spec import Spec, is_int, is_number, key, specs, table_rows, validate
 
-# [data] keys and their defaults: the paper's protocol (DataConfig's keyword arguments).
-DATA_DEFAULTS: dict[str, Any] = dict(train_poses=3000, test_poses=2000, objects=100, room_size=3.0, seed=0,
-                                     batch=256, engine="auto")
-# (key, kind, (lo, hi)) of [data]; ranges checked here so that a bad file fails before any data is drawn.
-_DATA_KEYS = {
-    "train_poses": (int, 2, 10_000_000),
-    "test_poses": (int, 1, 10_000_000),
-    "objects": (int, 1, 10_000),
-    "room_size": (float, 1.0, 100.0),
-    "seed": (int, 0, 2**31 - 1),
-    "batch": (int, 1, 65_536),
-}
-ENGINES = ("auto", "mjx", "warp", "c")  # = dataset.ENGINES (not imported from there: it pulls in the physics)
+# [data]'s keys and their defaults: DataConfig's, the paper's protocol.
+DATA_DEFAULTS: dict[str, Any] = {name: default for name, (_, default) in specs(DataConfig).items()}
+# Older spellings of keys, still read: old -> new.
+LEARN_ALIASES = {"features": "n_select"}
 _SET_KEYS = ("tau", "n_bootstrap", "rules")
-_LEARN_KEYS = ("actions", "orderings", "tau", "n_bootstrap", "rules", "grid", "checkpoints", "curve_every",
-               "features", "neighbours", "C", "seed", "reprocess", "lasvm_candidates", "ceiling", "part_actions", "scaling")
+# The elements of [learn]'s lists.
+_ACTION = Spec(int, "an action index", lo=0, hi=1023)
+_COUNT = Spec(int, "an interaction count", lo=1, hi=10_000_000)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,58 +43,72 @@ class CellSet:
     tau: curiosity thresholds (margin units, >= 0; inf = no curiosity). n_bootstrap: bootstrap sizes.
     rules: selection rules (keys of `curiojax.learner.RULES`)."""
 
-    tau: tuple[float, ...] = (0.5,)
-    n_bootstrap: tuple[int, ...] = (50,)
-    rules: tuple[str, ...] = ("curious",)
+    tau: tuple[float, ...] = key((0.5,), "curiosity thresholds τ (margin units); `inf` or `\"none\"`: no curiosity",
+                                 tuple, allowed='list of numbers ≥ 0, `inf` or `"none"`', shown="[0.5]", parsed=False)
+    n_bootstrap: tuple[int, ...] = key((50,), "bootstrap sizes (labelled before the stream; ReliefF runs on them)",
+                                       tuple, allowed="list of integers in 1..n−1", shown="[50]", parsed=False)
+    rules: tuple[str, ...] = key(("curious",), '`"curious"` (τ band), `"random"` (every candidate), `"lasvm"` '
+                                 "(LASVM's active pick)", tuple, allowed="list", shown='["curious"]', parsed=False)
 
-    def settings(self) -> tuple[Setting, ...]:
+    def cells(self) -> tuple[Cell, ...]:
         out = []
         for rule in self.rules:
             taus = self.tau if rule == "curious" else (math.inf,)
-            out += [Setting(rule, nb, t) for t in taus for nb in self.n_bootstrap]
+            out += [Cell(rule, nb, t) for t in taus for nb in self.n_bootstrap]
         return tuple(out)
 
 
 @dataclasses.dataclass(frozen=True)
 class LearnConfig:
-    """[learn]: the grid of cells and the learner's settings (see the README for every key).
+    """[learn]: the grid of cells and the learner's settings (every key: sweeps/README.md).
 
     actions: action indices, None = all of the data's. orderings: random orderings of the pool.
     sets: the cell sets (one from [learn], or one per [[learn.grid]]). checkpoints: interaction counts
-    reported (boxes of the figures). curve_every: learning-curve spacing (interactions). features: m,
-    clipped to the data's feature count. neighbours: ReliefF's k. C: SVM hinge weight. seed: orderings
+    reported (boxes of the figures). curve_every: learning-curve spacing (interactions). n_select: m,
+    clipped to the data's feature count (TOML: also `features`). neighbours: ReliefF's k. C: SVM hinge weight. seed: orderings
     and LASVM draws. reprocess: greedy steps after each interaction. lasvm_candidates: candidates per
     LASVM pick. ceiling: also train the batch SVM on all candidates. part_actions: actions per part of
     the results folder (the unit of resume), None = "auto" (see `curiojax.sweep.part_size`). scaling:
     the features the SVM sees (`grid.GridConfig.scaling`: "none", "bootstrap", "pool", "minmax" or "center")."""
 
-    actions: tuple[int, ...] | None = None
-    orderings: int = 10
+    actions: tuple[int, ...] | None = key(None, "the actions swept", tuple, allowed='`"all"` or a list of action '
+                                          'indices', shown='`"all"`', parsed=False)
+    orderings: int = key(10, "random orderings of the pool; each box of a figure is over them", lo=1, hi=100_000)
     sets: tuple[CellSet, ...] = (CellSet(),)
-    checkpoints: tuple[int, ...] = (100, 250, 400)
-    curve_every: int = 10
-    features: int = 2500
-    neighbours: int = 10
-    C: float = 1.0
-    seed: int = 0
-    reprocess: int = 4
-    lasvm_candidates: int = 50
-    ceiling: bool = True
-    part_actions: int | None = None
-    scaling: str = "none"
+    checkpoints: tuple[int, ...] = key((100, 250, 400), "interaction counts reported in results.csv and the boxes "
+                                       "(bootstrap included)", tuple, allowed="increasing integers ≥ 1",
+                                       shown="[100, 250, 400]", parsed=False)
+    curve_every: int = key(10, "learning-curve spacing (interactions)", lo=1, hi=10_000_000)
+    n_select: int = key(2500, "m, features kept by ReliefF; clipped to the data's feature count", lo=1, hi=10_000_000)
+    neighbours: int = key(10, "k, ReliefF's nearest hits and misses", lo=1, hi=10_000)
+    C: float = key(1.0, "the SVM's hinge weight (LinearSVC's C)", lo=0.0, hi=math.inf, open_lo=True)
+    seed: int = key(0, "the orderings and LASVM's draws (the same for every action)", lo=0, hi=2**31 - 1)
+    reprocess: int = key(4, "greedy solver steps after each interaction (LASVM's REPROCESS)", lo=0, hi=1000)
+    lasvm_candidates: int = key(50, "candidates drawn per LASVM pick", lo=1, hi=100_000)
+    ceiling: bool = key(True, "also train the batch SVM on all training candidates")
+    part_actions: int | None = key(None, "actions per stored part (the unit of resume)", int,
+                                   allowed='`"auto"` or integer 1..1023', shown='`"auto"`: 1 on a CPU, all on a GPU',
+                                   parsed=False)
+    scaling: str = key("none", 'what the SVM sees of the selected features: `"none"`, as they are (metres and '
+                       'histogram fractions); `"bootstrap"` / `"pool"`, standardised with the bootstrap set\'s / '
+                       'the whole pool\'s mean and std; `"minmax"`, the pool\'s range onto [0, 1]; `"center"`, '
+                       "the pool's mean taken off (see docs/design.md)", choices=SCALINGS)
+
+    def __post_init__(self):
+        validate(self, "learn.")
 
     @property
-    def settings(self) -> tuple[Setting, ...]:
+    def cells(self) -> tuple[Cell, ...]:
         """The union of the sets' cells, duplicates removed, in order of first appearance."""
-        return tuple(dict.fromkeys(s for cs in self.sets for s in cs.settings()))
+        return tuple(dict.fromkeys(s for cs in self.sets for s in cs.cells()))
 
     def svm(self) -> learner.SVMConfig:
-        return learner.SVMConfig(C=self.C, reprocess=self.reprocess, n_candidates=self.lasvm_candidates)
+        return learner.SVMConfig(C=self.C, reprocess=self.reprocess, lasvm_candidates=self.lasvm_candidates)
 
     def grid(self, n_features: int) -> GridConfig:
         """The grid of `curiojax.grid` for data with n_features features (m clipped to it)."""
-        return GridConfig(settings=self.settings, n_orderings=self.orderings, n_select=min(self.features, n_features),
-                          relief_k=self.neighbours, report_at=self.checkpoints, curve_every=self.curve_every,
+        return GridConfig(cells=self.cells, orderings=self.orderings, n_select=min(self.n_select, n_features),
+                          neighbours=self.neighbours, checkpoints=self.checkpoints, curve_every=self.curve_every,
                           svm=self.svm(), scaling=self.scaling)
 
 
@@ -125,7 +133,7 @@ class SweepConfig:
         learn["sets"] = [dict(tau=[_tau_out(t) for t in s.tau], n_bootstrap=list(s.n_bootstrap), rules=list(s.rules))
                          for s in self.learn.sets]
         learn["checkpoints"] = list(self.learn.checkpoints)
-        learn["cells"] = [dict(rule=s.rule, n_bootstrap=s.n_bootstrap, tau=_tau_out(s.tau)) for s in self.learn.settings]
+        learn["cells"] = [dict(rule=s.rule, n_bootstrap=s.n_bootstrap, tau=_tau_out(s.tau)) for s in self.learn.cells]
         return dict(data=self.data_kwargs, learn=learn)
 
 
@@ -169,66 +177,47 @@ def parse(text: str, name: str = "sweep", source: str = "sweep file") -> SweepCo
 
 
 def _parse_data(t: dict) -> dict[str, Any]:
-    _known(t, tuple(_DATA_KEYS) + ("engine",), "data.")
+    keys = specs(DataConfig)
+    _known(t, tuple(keys), "data.")
     out = dict(DATA_DEFAULTS)
-    if "engine" in t:
-        check(t["engine"] in ENGINES, "data.engine", " or ".join(f'"{e}"' for e in ENGINES), t["engine"])
-        out["engine"] = t["engine"]
-    for key, (kind, lo, hi) in _DATA_KEYS.items():
-        if key in t:
-            v = _int(t[key], f"data.{key}", lo, hi) if kind is int else _float(t[key], f"data.{key}", lo, hi)
-            out[key] = v
+    out.update({k: keys[k][0].parse(v, f"data.{k}") for k, v in t.items()})
     return out
 
 
 def _parse_learn(t: dict) -> LearnConfig:
-    _known(t, _LEARN_KEYS, "learn.")
-    d = LearnConfig()
-    kw: dict[str, Any] = {}
+    t = {LEARN_ALIASES.get(k, k): v for k, v in t.items()}
+    keys = specs(LearnConfig)
+    _known(t, tuple(k for k in keys if k != "sets") + _SET_KEYS + ("grid",), "learn.")
+    kw: dict[str, Any] = {k: spec.parse(t[k], f"learn.{k}") for k, (spec, _) in keys.items() if spec.parsed and k in t}
     if "actions" in t:
         a = t["actions"]
         if a == "all":
             kw["actions"] = None
         else:
             check(isinstance(a, list) and len(a) > 0, "learn.actions", '"all" or a non-empty list of action indices', a)
-            kw["actions"] = tuple(_int(v, f"learn.actions[{i}]", 0, 1023) for i, v in enumerate(a))
+            kw["actions"] = tuple(_ACTION.parse(v, f"learn.actions[{i}]") for i, v in enumerate(a))
             check(len(set(kw["actions"])) == len(a), "learn.actions", "a list without repeats", a)
-    kw["orderings"] = _int(t.get("orderings", d.orderings), "learn.orderings", 1, 100_000)
     top = {k: t[k] for k in _SET_KEYS if k in t}
     if "grid" in t:
         g = t["grid"]
         check(isinstance(g, list) and len(g) > 0 and all(isinstance(x, dict) for x in g), "learn.grid",
-               "a non-empty list of tables ([[learn.grid]])", g)
+              "a non-empty list of tables ([[learn.grid]])", g)
         check(not ({"tau", "n_bootstrap"} & set(top)), "learn." + next(iter({"tau", "n_bootstrap"} & set(top)), ""),
-               "given in each [[learn.grid]] table when [[learn.grid]] is used, not in [learn]", top)
+              "given in each [[learn.grid]] table when [[learn.grid]] is used, not in [learn]", top)
         # learn.rules, when given next to [[learn.grid]], is the default of each table's rules.
         kw["sets"] = tuple(_parse_set({"rules": top.get("rules", ["curious"]), **x}, f"learn.grid[{i}].")
                            for i, x in enumerate(g))
     else:
         kw["sets"] = (_parse_set(top, "learn."),)
-    c = t.get("checkpoints", list(d.checkpoints))
-    check(isinstance(c, list) and len(c) > 0, "learn.checkpoints", "a non-empty list of interaction counts", c)
-    kw["checkpoints"] = tuple(_int(v, f"learn.checkpoints[{i}]", 1, 10_000_000) for i, v in enumerate(c))
-    check(all(a < b for a, b in zip(kw["checkpoints"], kw["checkpoints"][1:])), "learn.checkpoints",
-           "strictly increasing", c)
-    kw["curve_every"] = _int(t.get("curve_every", d.curve_every), "learn.curve_every", 1, 10_000_000)
-    kw["features"] = _int(t.get("features", d.features), "learn.features", 1, 10_000_000)
-    kw["neighbours"] = _int(t.get("neighbours", d.neighbours), "learn.neighbours", 1, 10_000)
-    kw["C"] = _float(t.get("C", d.C), "learn.C", 0.0, math.inf, open_lo=True)
-    check(math.isfinite(kw["C"]), "learn.C", "a finite number > 0", kw["C"])
-    kw["seed"] = _int(t.get("seed", d.seed), "learn.seed", 0, 2**31 - 1)
-    kw["reprocess"] = _int(t.get("reprocess", d.reprocess), "learn.reprocess", 0, 1000)
-    kw["lasvm_candidates"] = _int(t.get("lasvm_candidates", d.lasvm_candidates), "learn.lasvm_candidates", 1, 100_000)
-    ceiling = t.get("ceiling", d.ceiling)
-    check(isinstance(ceiling, bool), "learn.ceiling", "true or false", ceiling)
-    kw["ceiling"] = ceiling
+    if "checkpoints" in t:
+        c = t["checkpoints"]
+        check(isinstance(c, list) and len(c) > 0, "learn.checkpoints", "a non-empty list of interaction counts", c)
+        kw["checkpoints"] = tuple(_COUNT.parse(v, f"learn.checkpoints[{i}]") for i, v in enumerate(c))
+        check(all(a < b for a, b in zip(kw["checkpoints"], kw["checkpoints"][1:])), "learn.checkpoints",
+              "strictly increasing", c)
     pa = t.get("part_actions", "auto")
-    check(pa == "auto" or (isinstance(pa, int) and not isinstance(pa, bool) and 1 <= pa <= 1023),
-           "learn.part_actions", '"auto" or an integer in 1..1023', pa)
+    check(pa == "auto" or (is_int(pa) and 1 <= pa <= 1023), "learn.part_actions", '"auto" or an integer in 1..1023', pa)
     kw["part_actions"] = None if pa == "auto" else pa
-    scaling = t.get("scaling", d.scaling)
-    check(scaling in SCALINGS, "learn.scaling", " or ".join(f'"{v}"' for v in SCALINGS), scaling)
-    kw["scaling"] = scaling
     return LearnConfig(**kw)
 
 
@@ -248,13 +237,27 @@ def _parse_set(t: dict, prefix: str) -> CellSet:
         if v == "none":  # no curiosity: interact with every candidate
             taus.append(math.inf)
         else:
-            check(_is_number(v) and v >= 0, f"{prefix}tau[{i}]", 'a number >= 0, inf or "none"', v)
+            check(is_number(v) and v >= 0, f"{prefix}tau[{i}]", 'a number >= 0, inf or "none"', v)
             taus.append(float(v))
     nb = t.get("n_bootstrap", list(d.n_bootstrap))
     check(isinstance(nb, list) and len(nb) > 0, f"{prefix}n_bootstrap", "a non-empty list of integers >= 1", nb)
-    nbs = tuple(_int(v, f"{prefix}n_bootstrap[{i}]", 1, 10_000_000) for i, v in enumerate(nb))
+    nbs = tuple(_COUNT.parse(v, f"{prefix}n_bootstrap[{i}]") for i, v in enumerate(nb))
     return CellSet(tau=tuple(dict.fromkeys(taus)), n_bootstrap=tuple(dict.fromkeys(nbs)),
                    rules=tuple(dict.fromkeys(rules)))
+
+
+def key_table() -> str:
+    """The markdown table of every sweep-file key, generated from the dataclasses' specs: sweeps/README.md
+    holds it (a test keeps the two equal)."""
+    learn = table_rows(LearnConfig, LEARN_ALIASES)
+    return "\n".join(
+        ["| key | meaning | allowed (default) |", "|---|---|---|",
+         "| `[data]` | the dataset (`curiojax.dataset.DataConfig`); ignored with `--dataset` | |"]
+        + table_rows(DataConfig)
+        + ["| `[learn]` | the grid (`curiojax.config.LearnConfig`) | |"]
+        + learn[:2] + table_rows(CellSet) + learn[2:]
+        + ["| `[[learn.grid]]` | a set of cells, with its own `tau`, `n_bootstrap` and `rules` (default: `[learn]`'s "
+           "`rules`) | instead of `[learn]`'s `tau` and `n_bootstrap` |"]) + "\n"
 
 
 def check_fits(learn: LearnConfig, n_train: int, n_actions: int, where: str = "the data") -> None:
@@ -275,19 +278,3 @@ def _known(t: dict, allowed: tuple[str, ...], prefix: str, what: str = "key") ->
     for k in t:
         if k not in allowed:
             raise ConfigError(f"{prefix}{k} is not a known {what}; allowed: {', '.join(allowed)}")
-
-
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and not (isinstance(v, float) and math.isnan(v))
-
-
-def _int(v, key: str, lo: int, hi: int) -> int:
-    check(isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi, key, f"an integer in {lo}..{hi}", v)
-    return int(v)
-
-
-def _float(v, key: str, lo: float, hi: float, open_lo: bool = False) -> float:
-    ok = _is_number(v) and (v > lo if open_lo else v >= lo) and v <= hi
-    rng = f"> {lo:g}" if open_lo and math.isinf(hi) else f"in [{lo:g}, {hi:g}]"
-    check(ok, key, f"a number {rng}", v)
-    return float(v)

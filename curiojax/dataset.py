@@ -8,8 +8,8 @@ the order of `PhysicsConfig.angles_deg`, applied to the room as cleared at that 
 batch of `batch` poses does all of it on the device: poses -> scans -> features -> labels, `jax.vmap` over
 the batch; each room is drawn on the device once (`scene.random_scene`) and passed to every batch. On a
 CPU (`DataConfig.engine` "c", the default there) the step stops at the episodes and MuJoCo's C `mj_step`
-labels them on the host's cores while the next batch is scanned: same model, same checks, ~50x the
-speed of MJX on a CPU (MJX and C agree on the labels: tests/test_physics.py).
+labels them on the host's cores while the next batch is scanned: same model, same checks (MJX and C
+agree on the labels: tests/test_physics.py; speeds in docs/design.md).
 
 Randomness: key = PRNGKey(seed); split(key) -> (rooms, poses); split(rooms) -> (train room, test room);
 split(poses) -> (train poses, test poses); draw i of a split uses fold_in(its pose key, i). So a pose does
@@ -95,13 +95,14 @@ from curiojax.grid import LearnData
 from curiojax.io import device_label, package_versions, savez_atomic
 from curiojax.perception import PerceptionConfig, perceive
 from curiojax.scene import KIND_NAMES, Scene, SceneConfig, random_scene
+from curiojax.spec import key, validate
 
 FORMAT = "curiojax-dataset/1"
 MAX_DRAW_FACTOR = 2  # at most this many times the requested poses are drawn per split
 SPLITS = ("train", "test")
 ENGINES = ("auto", "mjx", "warp", "c")
 # Modules whose code shapes the data: their source is part of the hash, so an edited physics or scanner
-# never silently reuses a stale cache.
+# never silently reuses a stale cache. A package (physics) counts with every module in it.
 _SOURCES = ("scene", "scanner", "featurize", "perception", "physics", "mjcf", "dataset")
 
 
@@ -118,8 +119,7 @@ class DataConfig:
     batch: poses per jitted step (memory/speed; it is in the hash, as XLA may round differently at another
     batch size). engine: who steps the physics: "mjx" (inside the jitted step, on the device), "warp"
     (the same through MuJoCo Warp, `physics.PhysicsConfig.engine` "warp": needs warp-lang), "c"
-    (MuJoCo's C `mj_step` on the host's cores, `physics.ReferencePool`, the same model; on a CPU it is
-    ~50x faster than MJX) or "auto" (resolved at construction: "c" when JAX's default backend is the
+    (MuJoCo's C `mj_step` on the host's cores, `physics.ReferencePool`, the same model) or "auto" (resolved at construction: "c" when JAX's default backend is the
     CPU, else "mjx"); the resolved engine is in the hash. physics: the labels (`physics.PhysicsConfig`);
     engine "mjx" and "warp" set physics.engine ("c" steps the model of the physics.engine given).
     perception: robot, scanner and features (`perception.PerceptionConfig`); its scene is the room
@@ -127,46 +127,35 @@ class DataConfig:
     are the physics' too (`PhysicsConfig.robot`, `max_object_size`).
     """
 
-    train_poses: int = 3000
-    test_poses: int = 2000
-    objects: int = 100
-    room_size: float = 3.0
-    seed: int = 0
-    batch: int = 256
-    engine: str = "auto"
+    train_poses: int = key(3000, "candidate poses of the training room (the pool)", lo=2, hi=10_000_000)
+    test_poses: int = key(2000, "poses of the second, test room", lo=1, hi=10_000_000)
+    objects: int = key(100, "object slots per room", lo=1, hi=10_000)
+    room_size: float = key(3.0, "side of the square rooms (m); at least 4 x the largest object", lo=1.0, hi=100.0)
+    seed: int = key(0, "rooms, poses and scan noise", lo=0, hi=2**31 - 1)
+    batch: int = key(256, "poses per jitted data step (speed and memory; in the data hash)", lo=1, hi=65_536)
+    engine: str = key("auto", 'who steps the physics: `"mjx"` inside the jitted step on the device, `"warp"` '
+                      'the same through MuJoCo Warp (needs `pip install warp-lang==1.18.0`), `"c"` MuJoCo\'s C '
+                      '`mj_step` on the host\'s cores (same model and checks), `"auto"`: `"c"` when JAX runs on '
+                      'the CPU, else `"mjx"` (the resolved engine is in the data hash)', choices=ENGINES)
     physics: ph.PhysicsConfig = ph.PhysicsConfig()
     perception: PerceptionConfig = PerceptionConfig()
 
     def __post_init__(self):
-        is_int = lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, bool)
-        check(is_int(self.train_poses) and 2 <= self.train_poses <= 10_000_000, "train_poses",
-               "an integer in [2, 10000000]", self.train_poses)
-        check(is_int(self.test_poses) and 1 <= self.test_poses <= 10_000_000, "test_poses",
-               "an integer in [1, 10000000]", self.test_poses)
-        check(is_int(self.objects) and 1 <= self.objects <= 10_000, "objects", "an integer in [1, 10000]",
-               self.objects)
+        validate(self)
         check(isinstance(self.perception, PerceptionConfig), "perception", "a PerceptionConfig", self.perception)
         lo = max(1.0, 4 * self.perception.scene.max_size)  # SceneConfig: objects at most room_size / 4
-        check(isinstance(self.room_size, (int, float)) and not isinstance(self.room_size, bool)
-               and lo <= self.room_size <= 100.0, "room_size", f"a number in [{lo:g}, 100] m", self.room_size)
-        check(is_int(self.seed) and 0 <= self.seed < 2 ** 31, "seed", "an integer in [0, 2^31 - 1]", self.seed)
-        check(is_int(self.batch) and 1 <= self.batch <= 65_536, "batch", "an integer in [1, 65536]", self.batch)
+        check(self.room_size >= lo, "room_size", f"a number in [{lo:g}, 100] m", self.room_size)
         check(isinstance(self.physics, ph.PhysicsConfig), "physics", "a PhysicsConfig", self.physics)
-        check(self.engine in ENGINES, "engine", f"one of {', '.join(ENGINES)}", self.engine)
         if self.engine == "auto":
             object.__setattr__(self, "engine", "c" if jax.default_backend() == "cpu" else "mjx")
         if self.engine == "warp":
             check(ph.warp_installed(), "engine",
-                   f'"warp" with warp-lang installed ({ph.WARP_INSTALL}), or "mjx", "c", "auto"', self.engine)
+                  f'"warp" with warp-lang installed ({ph.WARP_INSTALL}), or "mjx", "c", "auto"', self.engine)
         physics = dataclasses.replace(self.physics, robot=self.perception.robot,
                                       max_object_size=self.perception.scene.max_size)
         if self.engine in ("mjx", "warp"):
             physics = dataclasses.replace(physics, engine=self.engine)
         object.__setattr__(self, "physics", physics)
-        # Normalised so that equal configurations print (and hash) the same: 3 and 3.0 m are one room.
-        for name in ("train_poses", "test_poses", "objects", "seed", "batch"):
-            object.__setattr__(self, name, int(getattr(self, name)))
-        object.__setattr__(self, "room_size", float(self.room_size))
         scene = dataclasses.replace(self.perception.scene, room_size=self.room_size, n_objects=self.objects)
         object.__setattr__(self, "perception", dataclasses.replace(self.perception, scene=scene))
 
@@ -183,9 +172,12 @@ def _versions() -> dict:
 @functools.lru_cache(maxsize=1)
 def _source_digest() -> str:
     h = hashlib.sha256()
+    here = Path(__file__).parent
     for name in _SOURCES:
-        h.update(name.encode())
-        h.update((Path(__file__).parent / f"{name}.py").read_bytes())
+        files = sorted((here / name).glob("*.py")) if (here / name).is_dir() else [here / f"{name}.py"]
+        for path in files:
+            h.update(path.relative_to(here).as_posix().encode())
+            h.update(path.read_bytes())
     return h.hexdigest()
 
 

@@ -5,7 +5,7 @@ scikit-learn's `LinearSVC(loss="hinge", C=C)`:  1/2 (|w|^2 + b^2) + C sum_i max(
 The bias is regularised like a weight on a constant feature 1 (liblinear's intercept_scaling = 1).
 |f(x)| = 1 is the margin, so the curiosity threshold tau is in margin units. C defaults to 1.
 
-Dual form. With K = X X^T + 1 over the pool of candidates (X: standardised, selected features) and
+Dual form. With K = X X^T + 1 over the pool of candidates (X: the selected, scaled features) and
 dual variables 0 <= alpha_i <= C, w = sum_i alpha_i s_i x_i, b = sum_i alpha_i s_i, and the state keeps
 F = K (alpha s), the decision value of every pool sample, so a candidate's |f(x)| is a look-up and an
 update costs one row of K. A coordinate step on sample i (Hsieh et al. 2008, the dual solver of
@@ -20,13 +20,14 @@ then `reprocess` greedy coordinate steps go to the labelled samples that violate
 conditions most. Each step costs O(pool) and keeps the dual feasible, so the model follows the batch
 SVM of the samples seen so far: with more features than labelled samples (the paper's regime: 2,500
 selected features, <= 500 labels) it ends on the batch SVM's training accuracy; on low-dimensional
-noisy data (30 features, 400 samples, 7% label noise) it trails it by 1-5 points. optax does not fit here: its transforms are primal gradient steps,
-and plain online SGD on the primal stays several accuracy points behind the batch SVM after one pass.
+noisy data it trails it by a few points (tests/test_learner.py). optax does not fit here: its transforms
+are primal gradient steps, and plain online SGD on the primal stays several accuracy points behind the
+batch SVM after one pass.
 
 Selection rules, for each step of the stream (each consumes one candidate of the pool):
   CURIOUS: the next candidate of the ordering; interact if |f(x)| < tau (tau = inf: always; 0: never).
   RANDOM:  the next candidate of the ordering, always interact (the ordering is random; = tau = inf).
-  LASVM:   of `n_candidates` candidates drawn at random from the unused pool, the one with the
+  LASVM:   of `lasvm_candidates` candidates drawn at random from the unused pool, the one with the
            smallest |f(x)| (LASVM's active selection); always interact.
 Bootstrap samples count as interactions. A checkpoint c (an interaction count) keeps a copy of alpha
 when the c-th interaction has been learnt; checkpoints at or below n_bootstrap hold the bootstrap
@@ -87,13 +88,13 @@ class SVMState:
 class SVMConfig:
     """C: hinge-loss weight (LinearSVC's C). reprocess: greedy steps after each interaction.
     tol: bootstrap stops when every |projected dual gradient| < tol (margin units).
-    bootstrap_steps: cap on bootstrap coordinate steps. n_candidates: candidates per LASVM pick."""
+    bootstrap_steps: cap on bootstrap coordinate steps. lasvm_candidates: candidates per LASVM pick."""
 
     C: float = 1.0
     reprocess: int = 4
     tol: float = 1e-3
     bootstrap_steps: int = 5000
-    n_candidates: int = 50
+    lasvm_candidates: int = 50
 
 
 @jax.tree_util.register_dataclass
@@ -198,7 +199,7 @@ def stream(gram: Gram, y: jax.Array, boot: SVMState, n_bootstrap: jax.Array, rul
         valid = p < n
         p = jnp.minimum(p, n - 1)
         if LASVM in rules:
-            p_active, valid_active = _active_pick(jax.random.fold_in(key, t), used, state.F, cfg.n_candidates)
+            p_active, valid_active = _active_pick(jax.random.fold_in(key, t), used, state.F, cfg.lasvm_candidates)
             p = jnp.where(rule == LASVM, p_active, p)
             valid = jnp.where(rule == LASVM, valid_active, valid)
         interact = valid & ((rule != CURIOUS) | (jnp.abs(state.F[p]) < tau))
@@ -238,11 +239,11 @@ def stream(gram: Gram, y: jax.Array, boot: SVMState, n_bootstrap: jax.Array, rul
     )
 
 
-def _active_pick(key, used, F, n_candidates):
-    """Of n_candidates draws (with replacement) from the unused pool, the one with the smallest |f|."""
+def _active_pick(key, used, F, lasvm_candidates):
+    """Of lasvm_candidates draws (with replacement) from the unused pool, the one with the smallest |f|."""
     free = ~used
     n_free = jnp.sum(free)
-    draws = jax.random.randint(key, (n_candidates,), 0, jnp.maximum(n_free, 1))
+    draws = jax.random.randint(key, (lasvm_candidates,), 0, jnp.maximum(n_free, 1))
     picks = jnp.searchsorted(jnp.cumsum(free), draws + 1)
     picks = jnp.minimum(picks, used.shape[0] - 1)
     return picks[jnp.argmin(jnp.abs(F[picks]))], n_free > 0
@@ -258,7 +259,7 @@ def primal(alpha: jax.Array, y: jax.Array, X: jax.Array, precision=jax.lax.Preci
 def fit_online(X: jax.Array, y: jax.Array, n_bootstrap: int, tau: float = 0.5, rule: str = "curious",
                key: jax.Array | None = None, checkpoints: tuple[int, ...] | None = None,
                cfg: SVMConfig = SVMConfig()) -> tuple[jax.Array, jax.Array, StreamResult]:
-    """One run on a pool given in stream order: X (n, m) standardised features, y (n,) in {0, 1}.
+    """One run on a pool given in stream order: X (n, m) the selected (scaled) features, y (n,) in {0, 1}.
 
     Returns w (m,), b () of the final model and the StreamResult (checkpoints default: n).
     """

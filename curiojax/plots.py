@@ -111,8 +111,8 @@ def _channel_name(c: int, cfg: FeatureConfig) -> str:
 def paths_figure(scene: sc.Scene, pose, eps, out, trace, angles_deg):
     """The simulated actions from one pose: the robot's path per action (green traversable, red blocked,
     grey flagged) and the pushed objects' paths (dotted). eps: `physics.Episode` (A, ...); out: its
-    `Outcome` (numpy); trace: (robot_xy (A, T, 2), object_xy (A, T, K, 2)) in m."""
-    robot_xy, obj_xy = (np.asarray(t) for t in trace)
+    `Outcome` (numpy); trace: its `physics.Trace` (robot_xy (A, T, 2), object_xy (A, T, K, 2), m)."""
+    robot_xy, obj_xy = np.asarray(trace.robot_xy), np.asarray(trace.object_xy)
     fig, ax = _figure((6.5, 6.5), 1, 1)
     draw_room(ax, scene, pose)
     active = np.asarray(eps.active)

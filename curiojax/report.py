@@ -24,16 +24,16 @@ from pathlib import Path
 import numpy as np
 
 from curiojax.errors import ConfigError
+from curiojax.grid import Cell
 from curiojax import plots
 from curiojax.io import save_figure, write_text_atomic
 
 FIG5_TAU = 0.5       # the paper's Fig. 5 varies n_bootstrap at this tau
 FIG6_NB = 50         # and Fig. 6 varies tau at this n_bootstrap
-Cell = tuple[str, float, int]  # (rule, tau, n_bootstrap)
 
 
 class Table:
-    """A long table pivoted to arrays. cells: sorted (rule, tau, n_bootstrap); actions, orderings, at:
+    """A long table pivoted to arrays. cells: sorted `grid.Cell`s; actions, orderings, at:
     the sorted values of those columns ('at' = checkpoint or interactions). acc: (C, A, O, Q) accuracy;
     used: (C, A, O, Q) candidates used (NaN where the file has no such column); reached: (C, A, O, Q)."""
 
@@ -42,7 +42,7 @@ class Table:
             rows = list(csv.DictReader(f))
         if not rows:
             raise ConfigError(f"{path} has no rows")
-        key = lambda r: (r["rule"], float(r["tau"]), int(r["n_bootstrap"]))
+        key = lambda r: Cell(r["rule"], int(r["n_bootstrap"]), float(r["tau"]))
         self.cells: list[Cell] = sorted({key(r) for r in rows}, key=_cell_order)
         self.actions = sorted({int(r["action"]) for r in rows})
         self.orderings = sorted({int(r["ordering"]) for r in rows})
@@ -66,7 +66,7 @@ class Table:
 
 
 def _cell_order(c: Cell):
-    return ({"curious": 0, "random": 1, "lasvm": 2}.get(c[0], 3), c[2], c[1])
+    return ({"curious": 0, "random": 1, "lasvm": 2}.get(c.rule, 3), c.n_bootstrap, c.tau)
 
 
 def tau_label(t: float) -> str:
@@ -74,25 +74,26 @@ def tau_label(t: float) -> str:
 
 
 def cell_label(c: Cell) -> str:
-    rule, tau, nb = c
-    return f"curious nb={nb} τ={tau_label(tau)}" if rule == "curious" else f"{rule} nb={nb}"
+    if c.rule == "curious":
+        return f"curious nb={c.n_bootstrap} τ={tau_label(c.tau)}"
+    return f"{c.rule} nb={c.n_bootstrap}"
 
 
 def figure_groups(cells: list[Cell]) -> dict[str, tuple[str, list[tuple[str, Cell]]]]:
     """The box figures whose settings are present: name -> (title, [(group label, cell)])."""
     out = {}
-    fig5 = sorted((c for c in cells if c[0] == "curious" and c[1] == FIG5_TAU), key=lambda c: c[2])
+    fig5 = sorted((c for c in cells if c.rule == "curious" and c.tau == FIG5_TAU), key=lambda c: c.n_bootstrap)
     if len(fig5) >= 2:
-        out["fig5"] = (f"Fig. 5: bootstrap size (curious, τ = {FIG5_TAU:g})", [(f"{c[2]}", c) for c in fig5])
-    fig6 = sorted((c for c in cells if c[0] == "curious" and c[2] == FIG6_NB), key=lambda c: c[1])
+        out["fig5"] = (f"Fig. 5: bootstrap size (curious, τ = {FIG5_TAU:g})", [(f"{c.n_bootstrap}", c) for c in fig5])
+    fig6 = sorted((c for c in cells if c.rule == "curious" and c.n_bootstrap == FIG6_NB), key=lambda c: c.tau)
     if len(fig6) >= 2:
         out["fig6"] = (f"Fig. 6: curiosity threshold τ (curious, n_bootstrap = {FIG6_NB})",
-                       [(tau_label(c[1]), c) for c in fig6])
-    others = [c for c in cells if c[0] != "curious"]
+                       [(tau_label(c.tau), c) for c in fig6])
+    others = [c for c in cells if c.rule != "curious"]
     if others:
-        nbs = [c[2] for c in others]
+        nbs = [c.n_bootstrap for c in others]
         nb = FIG6_NB if FIG6_NB in nbs else nbs[0]
-        group = [c for c in cells if c[2] == nb and (c[0] != "curious" or c[1] in (FIG5_TAU, math.inf))]
+        group = [c for c in cells if c.n_bootstrap == nb and (c.rule != "curious" or c.tau in (FIG5_TAU, math.inf))]
         if len(group) >= 2:
             out["rules"] = (f"Selection rules (n_bootstrap = {nb})",
                             [(cell_label(c).replace(f" nb={nb}", ""), c) for c in group])
@@ -218,7 +219,7 @@ def make_report(out_dir: str | Path) -> list[Path]:
     rows = []
     for i, c in enumerate(res.cells):
         used = np.nanmedian(res.used[i], axis=(0, 1))
-        rows.append([c[0], c[2], tau_label(c[1])] + [_miq(pooled[i, :, j]) for j in range(len(res.at))]
+        rows.append([c.rule, c.n_bootstrap, tau_label(c.tau)] + [_miq(pooled[i, :, j]) for j in range(len(res.at))]
                     + [" / ".join(f"{u:.0f}" for u in used), f"{res.reached[i].mean():.2f}"])
     md.append(_md_table(["rule", "n_bootstrap", "τ"] + [f"{c}th" for c in res.at]
                         + ["candidates used (median)", "reached"], rows))

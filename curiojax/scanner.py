@@ -10,7 +10,7 @@ Geometry (all defaults of `ScannerConfig`):
   e_i = el_max - (i + 1/2) (el_max - el_min) / height with el_max = +10 deg and el_min = -80 deg
   (row 0 looks up). The sensor-frame direction is (cos e cos a, cos e sin a, sin e). From 0.50 m up,
   the lowest row meets the floor 0.09 m in front of the scanner; the paper's "+-32.8 deg" would
-  leave the first metre of floor unseen (shared/NOTES.md), so the sweep is configurable.
+  leave the first metre of floor unseen (docs/design.md), so the sweep is configurable.
 * A ray's range is the distance to the first surface along it: objects, the floor (z = 0) or the
   walls (inner faces at +-room_size/2, `Scene.wall_height` high). A ray that hits nothing (over the
   walls) reads `max_range` = 8.0 m. Gaussian noise of std `noise` m is added to every hit, clipped

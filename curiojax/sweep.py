@@ -42,8 +42,8 @@ import numpy as np
 
 from curiojax.errors import ConfigError
 from curiojax import config as cf
-from curiojax import learner, relief
-from curiojax.grid import LearnData, run_grid, scale_stats
+from curiojax import grid, learner
+from curiojax.grid import LearnData, run_grid
 from curiojax.io import device_info, package_versions, savez_atomic, write_text_atomic
 
 RESULT_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "checkpoint", "accuracy", "candidates_used",
@@ -146,7 +146,7 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
             part["seconds"] = np.float64(time.perf_counter() - t0)
             savez_atomic(path, hash=np.str_(run_hash), **part)
             computed.append(name)
-            log(f"{name}: {len(gcfg.settings)} cells x {gcfg.n_orderings} orderings in {float(part['seconds']):.1f} s")
+            log(f"{name}: {len(gcfg.cells)} cells x {gcfg.orderings} orderings in {float(part['seconds']):.1f} s")
         else:
             reused.append(name)
         for i, a in enumerate(chunk):
@@ -168,7 +168,7 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
             reused.append("ceiling")
         seconds["ceiling"] = float(ceiling["seconds"])
 
-    results, curves = tables(parts, gcfg.settings, gcfg.checkpoints, gcfg.report_at)
+    results, curves = tables(parts, gcfg.cells, gcfg.score_at, gcfg.checkpoints)
     write_text_atomic(out / "results.csv", results)
     write_text_atomic(out / "curves.csv", curves)
     if ceiling is not None:
@@ -183,7 +183,7 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
         timing["compile_estimate_s"] = first[0] - float(np.median(first[1:]))
     meta = dict(hash=run_hash, packages=package_versions(), device=device_info(), timings=timing,
                 data=dict(train=n, test=int(data.X_test.shape[0]), features=d, actions=n_actions),
-                grid=dict(cells=len(gcfg.settings), orderings=gcfg.n_orderings, m=gcfg.n_select,
+                grid=dict(cells=len(gcfg.cells), orderings=gcfg.orderings, m=gcfg.n_select,
                           checkpoints=list(gcfg.checkpoints)))
     write_text_atomic(out / "meta.json", json.dumps(meta, indent=1, default=_json_default) + "\n")
     return SweepRun(out, run_hash, tuple(computed), tuple(reused))
@@ -304,7 +304,7 @@ def part_size(learn: cf.LearnConfig, n_actions: int) -> int:
     """Actions per part: learn.part_actions, or "auto": one on a CPU (each part then takes seconds to
     minutes, a fine unit of resume, and a CPU runs one action as fast per action as seven), all of
     them on an accelerator (the grid's stream is a sequential scan whose steps cost about the same
-    for one action as for seven: an H100 ran the paper grid in 0.9 s for all 7 actions, 0.8 s for one)."""
+    for one action as for seven; docs/design.md)."""
     if learn.part_actions is not None:
         return learn.part_actions
     return 1 if jax.default_backend() == "cpu" else n_actions
@@ -333,13 +333,13 @@ def format_tau(t: float) -> str:
     return "inf" if math.isinf(t) else f"{t:g}"
 
 
-def tables(parts: dict[int, dict], settings, checkpoints: tuple[int, ...], report_at: tuple[int, ...]) -> tuple[str, str]:
-    """results.csv and curves.csv text from the parts {action: arrays (O, S, Q) of GridResult fields}.
+def tables(parts: dict[int, dict], cells, score_at: tuple[int, ...], checkpoints: tuple[int, ...]) -> tuple[str, str]:
+    """results.csv and curves.csv text from the parts {action: arrays (O, C, Q) of GridResult fields}.
 
-    results: the `report_at` checkpoints; curves: every checkpoint (`GridConfig.checkpoints`).
+    results: the `checkpoints`; curves: every scored interaction count (`GridConfig.score_at`).
     accuracy: test accuracy (fraction); candidates_used: candidates of the pool consumed, bootstrap
     included; reached: 1 when the checkpoint's interaction happened (else the final model was scored)."""
-    q_of = {c: i for i, c in enumerate(checkpoints)}
+    q_of = {c: i for i, c in enumerate(score_at)}
     res, cur = io.StringIO(), io.StringIO()
     wr, wc = csv.writer(res, lineterminator="\n"), csv.writer(cur, lineterminator="\n")
     wr.writerow(RESULT_COLUMNS)
@@ -348,13 +348,13 @@ def tables(parts: dict[int, dict], settings, checkpoints: tuple[int, ...], repor
         p = parts[a]
         acc, reached, consumed = p["accuracy"], p["reached"], p["consumed"]
         for o in range(acc.shape[0]):
-            for si, s in enumerate(settings):
-                head = (a, o, s.rule, format_tau(s.tau), s.n_bootstrap)
-                for c in report_at:
+            for ci, cell in enumerate(cells):
+                head = (a, o, cell.rule, format_tau(cell.tau), cell.n_bootstrap)
+                for c in checkpoints:
                     q = q_of[c]
-                    wr.writerow(head + (c, f"{acc[o, si, q]:.6f}", int(consumed[o, si, q]), int(reached[o, si, q])))
+                    wr.writerow(head + (c, f"{acc[o, ci, q]:.6f}", int(consumed[o, ci, q]), int(reached[o, ci, q])))
                 for c, q in q_of.items():
-                    wc.writerow(head + (c, f"{acc[o, si, q]:.6f}", int(reached[o, si, q])))
+                    wc.writerow(head + (c, f"{acc[o, ci, q]:.6f}", int(reached[o, ci, q])))
     return res.getvalue(), cur.getvalue()
 
 
@@ -400,24 +400,22 @@ def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm
 
 @functools.partial(jax.jit, static_argnames=("m", "k", "svm", "scaling"))
 def _ceiling(X, Y, X_test, Y_test, m, k, svm, scaling):
-    """X: (n, d), Y: (A, n), X_test: (n_test, d), Y_test: (A, n_test)."""
+    """X: (n, d), Y: (A, n), X_test: (n_test, d), Y_test: (A, n_test). The grid's stages with the whole
+    pool as the bootstrap set: "bootstrap" and "pool" scaling agree here."""
     n = X.shape[0]
-    # vmapped over y only: the sample-to-sample differences are shared by the actions.
-    tops = jax.vmap(lambda y: relief.top_features(relief.relieff_weights(X, y, None, k), m))(Y)
+    tops = grid.select_features(X, Y, k, m)                                   # (A, m)
+    XT, XT_test, boot = X.T, X_test.T, jnp.full(n, 1.0 / n, X.dtype)
 
     def one(args):
         top, y, y_test = args
-        Z, Zt = X[:, top], X_test[:, top]
-        if scaling != "none":  # the ceiling's bootstrap set is the pool: "bootstrap" and "pool" agree here
-            mu, sd = scale_stats(Z, scaling)
-            Z, Zt = (Z - mu) / sd, (Zt - mu) / sd
-        state = learner.bootstrap(learner.Gram.of(Z), y, n, svm)
-        w, b = learner.primal(state.alpha, y, Z)
+        Zp, Zt, K = grid.prepare(XT, XT_test, top, boot, scaling, precision=jax.lax.Precision.HIGHEST)
+        state = learner.bootstrap(learner.Gram(K[None], jnp.zeros((), jnp.int32)), y, n, svm)
         s = 2.0 * y.astype(jnp.float32) - 1.0
         g = s * state.F - 1.0
         pg = jnp.where(state.alpha <= 0, jnp.minimum(g, 0), jnp.where(state.alpha >= svm.C, jnp.maximum(g, 0), g))
-        test = jnp.mean(((Zt @ w + b) > 0) == (y_test == 1))
-        return test, jnp.mean(((Z @ w + b) > 0) == (y == 1)), jnp.max(jnp.abs(pg)) < svm.tol
+        alpha = state.alpha[None]
+        return (grid.accuracy(Zp, Zt, y, y_test, alpha)[0], grid.accuracy(Zp, Zp, y, y, alpha)[0],
+                jnp.max(jnp.abs(pg)) < svm.tol)
 
     # vmapped, not mapped: the solver's while_loop is a sequential chain of small steps (latency-bound on
     # an accelerator), so the actions run side by side, until the slowest has converged.

@@ -15,6 +15,7 @@ import pytest
 from curiojax import control as C
 from curiojax import physics as ph
 from curiojax import scene as sc
+from curiojax.control import comparison
 
 CFG = C.WanderConfig(steps=2, physics=ph.PhysicsConfig(slots=(1, 1, 0)))
 ROOM = 2.0
@@ -201,7 +202,7 @@ def test_an_overflowing_action_is_not_executed_nor_tried_again(runs):
     np.testing.assert_array_equal(t.object_xy[1], t.object_xy[0])
     assert int(t.action[1]) != 0
     m = C.metrics(jax.tree.map(jnp.asarray, t), CFG.n_actions)
-    assert int(m["overflow"]) >= 1 and int(m["missed"]) >= int(m["overflow"])
+    assert int(m.overflow) >= 1 and int(m.missed) >= int(m.overflow)
 
 
 def test_oracle_pushes_a_sphere_avoids_a_box_and_turns_when_boxed_in(runs):
@@ -211,7 +212,7 @@ def test_oracle_pushes_a_sphere_avoids_a_box_and_turns_when_boxed_in(runs):
     assert float(t.poses[1, 0] - t.poses[0, 0]) > 0.7 * CFG.physics.expected and not bool(t.stalled[0])
     assert np.allclose(t.object_xy[1, 1:], t.object_xy[0, 1:])        # empty slots untouched
     m = C.metrics(jax.tree.map(jnp.asarray, t), CFG.n_actions)
-    assert int(m["objects_pushed_by_kind"][sc.SPHERE]) == 1 and int(m["push_events"]) >= 1
+    assert int(m.objects_pushed_by_kind[sc.SPHERE]) == 1 and int(m.push_events) >= 1
 
     t = runs["box"]
     assert not bool(t.afforded[0, 0])                                 # forward blocked by the box
@@ -223,7 +224,7 @@ def test_oracle_pushes_a_sphere_avoids_a_box_and_turns_when_boxed_in(runs):
     assert not t.afforded.any() and (t.action == C.TURN_IN_PLACE).all()
     assert t.stuck.all() and np.allclose(t.poses[-1], POSE)
     m = C.metrics(jax.tree.map(jnp.asarray, t), CFG.n_actions)
-    assert int(m["no_affordance"]) == CFG.steps and int(m["action_counts"][-1]) == CFG.steps and int(m["stalls"]) == 0
+    assert int(m.no_affordance) == CFG.steps and int(m.action_counts[-1]) == CFG.steps and int(m.stalls) == 0
 
 
 def test_oracle_with_warp_physics_takes_the_same_actions(runs):
@@ -264,7 +265,7 @@ def test_compare_saves_each_controller_and_resumes(runs, tmp_path, monkeypatch):
 
     def no_simulation(*a, **k):
         raise AssertionError("a saved controller was simulated again")
-    monkeypatch.setattr(C, "run_rooms", no_simulation)
+    monkeypatch.setattr(comparison, "run_rooms", no_simulation)
     again = C.compare(CFG, ctrl, scenes, poses, keys, parts=tmp_path)
     assert again["oracle"]["resumed"]
     assert {k: v for k, v in again["oracle"].items() if k != "resumed"} == \

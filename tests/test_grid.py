@@ -6,12 +6,12 @@ import jax
 import numpy as np
 import pytest
 
-from curiojax.grid import GridConfig, LearnData, Setting, run_grid, summary
+from curiojax.grid import GridConfig, LearnData, Cell, run_grid, summary
 from curiojax.errors import ConfigError
 
-SETTINGS = (Setting("curious", 20, 0.5), Setting("curious", 40, 0.5), Setting("curious", 40, 0.0),
-            Setting("curious", 40, math.inf), Setting("random", 40, math.inf), Setting("lasvm", 20, math.inf))
-CFG = GridConfig(settings=SETTINGS, n_orderings=3, n_select=30, report_at=(50, 100, 150), curve_every=25,
+SETTINGS = (Cell("curious", 20, 0.5), Cell("curious", 40, 0.5), Cell("curious", 40, 0.0),
+            Cell("curious", 40, math.inf), Cell("random", 40, math.inf), Cell("lasvm", 20, math.inf))
+CFG = GridConfig(cells=SETTINGS, orderings=3, n_select=30, checkpoints=(50, 100, 150), curve_every=25,
                  orderings_per_chunk=2)
 
 
@@ -31,8 +31,8 @@ def result(data):
 
 
 def test_shapes_and_learning(data, result):
-    q = len(CFG.checkpoints)
-    assert CFG.checkpoints == (25, 50, 75, 100, 125, 150)
+    q = len(CFG.score_at)
+    assert CFG.score_at == (25, 50, 75, 100, 125, 150)
     assert result.accuracy.shape == (2, 3, len(SETTINGS), q)
     assert result.selected.shape == (2, 3, 2, 30)
     # ReliefF finds each action's own features; the model learns them (LinearSVC on the same selected
@@ -54,8 +54,8 @@ def test_cells_that_must_agree(result):
     # Every rule but tau = 0 uses the whole pool.
     assert (np.asarray(result.candidates) == 300).all()
     consumed = np.asarray(result.consumed)
-    assert (consumed[:, :, 3] == np.maximum(np.array(CFG.checkpoints), 40)).all()
-    assert (consumed[:, :, 0] >= np.array(CFG.checkpoints)).all()
+    assert (consumed[:, :, 3] == np.maximum(np.array(CFG.score_at), 40)).all()
+    assert (consumed[:, :, 0] >= np.array(CFG.score_at)).all()
 
 
 def test_deterministic_and_independent_of_chunking(data, result):
@@ -70,16 +70,16 @@ def test_summary_is_json_ready(result):
     import json
     s = summary(result, CFG)
     cell = s["cells"][0]
-    assert set(cell["at"]) == {50, 100, 150} and len(cell["curve"]) == len(CFG.checkpoints)
+    assert set(cell["at"]) == {50, 100, 150} and len(cell["curve"]) == len(CFG.score_at)
     assert json.loads(json.dumps(s))["cells"][2 * 3]["tau"] == "inf"  # setting 3, action 0
 
 
 @pytest.mark.parametrize("change, field", [
     (dict(n_select=500), "n_select"),
-    (dict(settings=(Setting("curious", 300, 0.5),)), "settings[0].n_bootstrap"),
-    (dict(settings=(Setting("greedy", 20, 0.5),)), "settings[0].rule"),
-    (dict(settings=(Setting("curious", 20, -1.0),)), "settings[0].tau"),
-    (dict(report_at=()), "report_at"),
+    (dict(cells=(Cell("curious", 300, 0.5),)), "cells[0].n_bootstrap"),
+    (dict(cells=(Cell("greedy", 20, 0.5),)), "cells[0].rule"),
+    (dict(cells=(Cell("curious", 20, -1.0),)), "cells[0].tau"),
+    (dict(checkpoints=()), "checkpoints"),
 ])
 def test_config_errors_name_the_field(data, change, field):
     with pytest.raises(ConfigError, match=field.replace("[", r"\[").replace("]", r"\]")):
@@ -104,7 +104,7 @@ def test_bootstrap_model_matches_linear_svc_under_each_scaling(data, scaling):
     X, Xt = np.asarray(data.X_train) * scales + offsets, np.asarray(data.X_test) * scales + offsets
     d2 = LearnData.create(X, data.y_train, Xt, data.y_test)
     nb = 40
-    cfg = GridConfig(settings=(Setting("curious", nb, 0.0),), n_orderings=2, n_select=30, report_at=(50,),
+    cfg = GridConfig(cells=(Cell("curious", nb, 0.0),), orderings=2, n_select=30, checkpoints=(50,),
                      curve_every=50, scaling=scaling)
     key = jax.random.key(3)
     res = run_grid(d2, cfg, key)

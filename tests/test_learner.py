@@ -73,7 +73,7 @@ def test_lasvm_rule_queries_the_least_confident_of_its_draws():
     _, _, res = learner.fit_online(X, y, 50, rule="lasvm", checkpoints=(60,), key=jax.random.key(1))
     assert int(res.interactions) == 300 and int(res.candidates) == 300  # every pick is an interaction
     # With draws that cover the pool, the first query is the unused candidate closest to the boundary.
-    cfg = learner.SVMConfig(n_candidates=5000)
+    cfg = learner.SVMConfig(lasvm_candidates=5000)
 
     @jax.jit
     def first_pick(X, y):

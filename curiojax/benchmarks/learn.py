@@ -20,11 +20,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from curiojax.grid import PAPER_SETTINGS, GridConfig, LearnData, run_grid
+from curiojax.grid import PAPER_CELLS, GridConfig, LearnData, run_grid
 from curiojax.io import device_info, write_text_atomic
 
-FULL = dict(n_pool=3000, n_test=2000, n_features=35_100, n_select=2500, n_actions=7, n_orderings=10)
-QUICK = dict(n_pool=400, n_test=200, n_features=600, n_select=100, n_actions=2, n_orderings=2)
+FULL = dict(n_pool=3000, n_test=2000, n_features=35_100, n_select=2500, n_actions=7, orderings=10)
+QUICK = dict(n_pool=400, n_test=200, n_features=600, n_select=100, n_actions=2, orderings=2)
 
 
 def synthetic(n_pool: int, n_test: int, n_features: int, n_actions: int, seed: int = 0):
@@ -45,8 +45,8 @@ def time_jax(data: LearnData, cfg: GridConfig) -> dict:
     res = jax.block_until_ready(run_grid(data, cfg, jax.random.key(1)))
     run = time.perf_counter() - t0
     a, n = data.y_train.shape
-    cells = a * cfg.n_orderings * len(cfg.settings)
-    return dict(cells=cells, actions=a, orderings=cfg.n_orderings, settings=len(cfg.settings),
+    cells = a * cfg.orderings * len(cfg.cells)
+    return dict(cells=cells, actions=a, orderings=cfg.orderings, settings=len(cfg.cells),
                 compile_and_first_run_s=first, run_s=run, candidates_per_s=cells * n / run,
                 mean_accuracy_at_last_report=float(np.asarray(res.accuracy)[..., -1].mean()))
 
@@ -87,14 +87,14 @@ def time_sklearn(X, y, X_test, y_test, cfg: GridConfig) -> dict:
         return dict(measured=False, reason=f"{e.name} is not installed")
     rng = np.random.default_rng(0)
     relief_s, stream_s, accuracy = {}, [], []
-    for s in cfg.settings:
-        r, t, a = _sklearn_cell(X, y[0], X_test, y_test[0], s.n_bootstrap, s.tau, cfg.n_select, cfg.relief_k,
-                             set(cfg.report_at), rng)
+    for s in cfg.cells:
+        r, t, a = _sklearn_cell(X, y[0], X_test, y_test[0], s.n_bootstrap, s.tau, cfg.n_select, cfg.neighbours,
+                             set(cfg.checkpoints), rng)
         relief_s.setdefault(s.n_bootstrap, r)
         stream_s.append(t)
         accuracy.append(a)
     # A user's loop runs skrebate in every cell; cells of one setting cost the same across actions/orderings.
-    per_cell = [relief_s[s.n_bootstrap] + t for s, t in zip(cfg.settings, stream_s)]
+    per_cell = [relief_s[s.n_bootstrap] + t for s, t in zip(cfg.cells, stream_s)]
     n = len(X)
     return dict(measured=True, timed="1 action x 1 ordering x every setting; extrapolated per candidate",
                 skrebate_s_by_n_bootstrap={str(k): v for k, v in relief_s.items()},
@@ -108,11 +108,11 @@ def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = N
     device = jax.devices()[0]
     on_cpu = device.platform == "cpu"
     X, y, X_test, y_test = synthetic(sizes["n_pool"], sizes["n_test"], sizes["n_features"], sizes["n_actions"])
-    cfg = GridConfig(settings=PAPER_SETTINGS, n_orderings=sizes["n_orderings"], n_select=sizes["n_select"])
+    cfg = GridConfig(cells=PAPER_CELLS, orderings=sizes["n_orderings"], n_select=sizes["n_select"])
     data = LearnData.create(X, y, X_test, y_test)
-    run_cfg = dataclasses.replace(cfg, n_orderings=1) if on_cpu and not quick else cfg
+    run_cfg = dataclasses.replace(cfg, orderings=1) if on_cpu and not quick else cfg
     jax_fig = time_jax(data, run_cfg)
-    grid_s = cfg.n_orderings * len(cfg.settings) * sizes["n_actions"] * sizes["n_pool"] / jax_fig["candidates_per_s"]
+    grid_s = cfg.orderings * len(cfg.cells) * sizes["n_actions"] * sizes["n_pool"] / jax_fig["candidates_per_s"]
     jax_fig["paper_grid_s"] = grid_s if run_cfg is cfg else None
     jax_fig["paper_grid_s_extrapolated"] = grid_s
     base = time_sklearn(X, y, X_test, y_test, cfg)
@@ -120,7 +120,7 @@ def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = N
     out = dict(
         benchmark="learn", quick=bool(quick),
         device=dict(device_info(), cpu=platform.processor() or platform.machine()),
-        sizes=dict(sizes, settings=len(cfg.settings), checkpoints=len(cfg.checkpoints),
+        sizes=dict(sizes, settings=len(cfg.cells), checkpoints=len(cfg.score_at),
                    reprocess=cfg.svm.reprocess),
         jax=jax_fig, sklearn_loop=base, speedup_vs_sklearn_loop=ratio,
         targets=dict(speedup_vs_sklearn_on_same_cpu=">= 100", paper_grid_on_h100_s="< 1"),

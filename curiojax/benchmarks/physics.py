@@ -5,7 +5,7 @@ the compile time, where a step's time goes (MJX-JAX: collision alone against the
 Warp, on a GPU: each stage of its step, `warp_step_breakdown`), and the label statistics of the batch:
 traversable rate per action, per kind of the object the robot touched first, and the share of flagged
 episodes. Each row also says whether a repeat call on the same episodes gave bitwise the same outcome.
-Writes results/bench/physics-<device>.json."""
+Writes results/bench/physics-<tag>.json (tag: cpu or gpu unless given)."""
 from __future__ import annotations
 
 import dataclasses

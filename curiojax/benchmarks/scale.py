@@ -5,7 +5,7 @@ learners) on synthetic data of the paper's shape (`benchmarks.learn.synthetic`: 
 on the labels); the data step is `dataset.build_dataset` of `poses` training poses (scans, features and
 MJX labels on an accelerator; the C engine on a CPU). Each is run on the first k devices for k = 1, 2,
 4, ... and all of them, compiled first and then timed; scaling efficiency(k) = t(1) / (k t(k)). The
-target (issue 7) is >= 0.9 from one to all GPUs of a machine. `--quick`: small shapes, for a smoke run
+target is >= 0.9 from one to all GPUs of a machine. `--quick`: small shapes, for a smoke run
 (e.g. on a CPU with XLA_FLAGS=--xla_force_host_platform_device_count=4).
 """
 from __future__ import annotations
@@ -42,7 +42,7 @@ def device_counts(n: int) -> list[int]:
 
 def grid_config(quick: bool) -> config.LearnConfig:
     if quick:
-        return dataclasses.replace(DENSE, orderings=8, checkpoints=(20, 50), features=50,
+        return dataclasses.replace(DENSE, orderings=8, checkpoints=(20, 50), n_select=50,
                                    sets=(config.CellSet(tau=(0.1, 0.5, float("inf")), n_bootstrap=(10, 20)),))
     return DENSE
 
@@ -60,8 +60,8 @@ def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = N
     tag = tag or f"{info['platform']}-{len(devices)}dev"
     path = os.path.join(out_dir, f"scale-{tag}.json")
     result = {"benchmark": "scale", "device": info,
-              "grid": {"learners": 7 * gcfg.n_orderings * len(gcfg.settings), "orderings": gcfg.n_orderings,
-                       "cells": len(gcfg.settings), "pool": sizes["n_pool"], "test": sizes["n_test"],
+              "grid": {"learners": 7 * gcfg.orderings * len(gcfg.cells), "orderings": gcfg.orderings,
+                       "cells": len(gcfg.cells), "pool": sizes["n_pool"], "test": sizes["n_test"],
                        "features": sizes["n_features"], "m": gcfg.n_select, "rows": []},
               "data": {"poses": sizes["poses"], "batch": sizes["batch"], "rows": []}}
     for k in device_counts(len(devices)):

@@ -1,6 +1,6 @@
 """`curiojax bench scan`: scans/s and rays/s of the analytic scanner at several batch sizes, side by side
 in the same run with `vmap(mjx.ray)` (cylinders as meshes) and, on the CPU, MuJoCo's C `mj_multiRay`
-on the same scenes and cores. Writes results/bench/scan-<device>.json."""
+on the same scenes and cores. Writes results/bench/scan-<tag>.json (tag: cpu or gpu unless given)."""
 from __future__ import annotations
 
 import concurrent.futures

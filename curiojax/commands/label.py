@@ -35,7 +35,7 @@ def main(args) -> int:
     eps = jax.vmap(ph.make_episode, in_axes=(None, None, 0, None))(scene, pose, angles, config)
     simulate = ph.make_simulator(config, trace_every=10 if args.out else 0)
     result = jax.jit(jax.vmap(simulate))(eps)
-    out, trace = (result[0], result[1:]) if args.out else (result, None)
+    out, trace = result if args.out else (result, None)
     o = jax.tree.map(np.asarray, out)
     actions = [{"angle_deg": float(a), "traversable": bool(o.traversable[i]),
                 "displacement": round(float(o.displacement[i]), 4), "expected": round(config.expected, 4),

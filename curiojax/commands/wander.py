@@ -84,7 +84,7 @@ def main(args) -> int:
             "train_s": round(t_train, 1)}
     if args.compare:
         meta["baseline_training"] = plain_info
-        scenes, poses, keys = ctl.random_rooms(k_rooms, args.rooms, scene_cfg)
+        scenes, poses, keys = ctl.random_rooms(k_rooms, args.rooms, scene_cfg, physics.robot)
         ctrl = {"curious": ("classifier", curious), "no curiosity, 400": ("classifier", plain),
                 "always forward": ("forward", None), "oracle": ("oracle", None)}
         t1 = time.perf_counter()
@@ -109,7 +109,7 @@ def main(args) -> int:
         print(ctl.compare_table(result))
         print(out)
         return 0
-    scenes, poses, keys = ctl.random_rooms(k_rooms, 1, scene_cfg)
+    scenes, poses, keys = ctl.random_rooms(k_rooms, 1, scene_cfg, physics.robot)
     scene, pose, k_run = jax.tree.map(lambda a: a[0], (scenes, poses, keys))
     t1 = time.perf_counter()
     traj = jax.tree.map(np.asarray, ctl.make_wander(config, "classifier")(curious, scene, pose, k_run))

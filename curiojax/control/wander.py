@@ -1,0 +1,531 @@
+"""The wandering controller: a priority controller that drives a robot through a cluttered room on its
+affordances, each action simulated in physics and the room updated with the outcome (the paper's Fig. 7).
+
+Entry points: `make_wander(config, policy) -> wander(classifiers, scene, pose (3,), key) -> Trajectory`, a
+pure, jitted run of `config.steps` steps (m, rad) that `jax.vmap` maps over rooms; `metrics(traj, n_actions)
+-> Metrics`, its numbers; `final_scene`, the room at the end. The pieces of a step are pure functions of
+their own, tested one by one.
+
+One step (`lax.scan` over steps; carry `WanderState`, record `Step`):
+
+1. **Priority order.** Forward first, then the turns by increasing |angle| (`PhysicsConfig.angles_deg`).
+   The two turns of equal |angle| are ordered at random afresh at every step (`priority_order`), so the
+   robot has no side bias.
+2. **Afforded actions**, by the policy (static; everything else is one code path):
+   "classifier": the robot scans (`scanner.scan`, noisy) at its pose in the room as it is now, and each
+   action's `Classifiers.decision` on the (F,) features (`featurize.features`) affords it when > 0;
+   "forward": only forward is afforded; "oracle": every action is simulated from the current state and
+   the true labels (`Outcome.traversable`) afford.
+3. **Execution.** The first afforded action in priority order is simulated (`physics.make_episode`,
+   `physics.make_simulator`: turn in place, then drive) and the room takes its outcome (`apply_outcome`):
+   the robot's pose, and each simulated object's final centre (x, y) and yaw, so that pushed spheres and
+   rolled lying cylinders stay where physics left them for every later scan and episode.
+4. **Nothing afforded** (`turn_in_place`): the robot turns in place by the largest |angle| of the action
+   set to a random side, without driving, and scans again at the next step. An episode always drives after
+   its turn, so this turn is kinematic: taken only if the robot's footprint stays inside the walls and off
+   every object (`WanderConfig.turn_tolerance` of contact tolerated) at a third, two thirds and all of the
+   turn; else the other side is tried; if both are blocked the robot stays (`stuck`).
+5. **Objects left out of the episode.** An episode simulates only the K objects nearest the action's
+   corridor; objects within the robot's turning circle are forced in first (`near_robot`). An unsimulated
+   object that overlaps the robot's final footprint, or the final footprint of an object the episode moved,
+   by more than `WanderConfig.overlap_tolerance` is forced in and the action simulated again, at most
+   `WanderConfig.resimulate` times (`missed_objects`). The objects a simulation moved stay forced
+   (`moved_objects`), so that a forced object cannot evict a pushed one. Once the forced objects of a kind
+   group outnumber its slots (`overflows`), no episode holds them all: the step is missed (`overflow`).
+   Without this, a pushed object ends up inside one never simulated, and a later episode that simulates
+   both starts centimetres deep and is flagged.
+6. **Flagged simulations** (`Outcome.flagged`) and actions still missing objects after the last
+   re-simulation change nothing: robot and room stay as they were (`flagged`, not a stall). The failed
+   action is not chosen again from that unchanged state (`failed_from_state`, remembered until the robot or
+   the room changes): the next step takes the next afforded action, or turns in place when none is left.
+
+A **stall** is an executed, unflagged action whose displacement along its heading is below
+`success_fraction` x the free-drive distance (`PhysicsConfig`): a contact stopped the robot. It is a stall
+*against an object* when the robot touched an object in that episode (`first_kind` tells which kind it
+touched first), else against a wall. An object is *pushed* in a step when it moved more than
+`WanderConfig.push_threshold` on the floor.
+
+Design: the robot is `config.physics.robot`, passed to every piece that needs its footprint
+(`WanderConfig` refuses a perception robot that differs); the carry, the step record and the re-simulation
+loop's carry are named pytrees, so that no code reads a tuple by position.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from curiojax import physics as ph
+from curiojax import scene as sc
+from curiojax.control.classifiers import Classifiers
+from curiojax.errors import check
+from curiojax.featurize import features, n_features
+from curiojax.perception import PerceptionConfig
+from curiojax.scanner import scan
+from curiojax.scene import RobotConfig, Scene, footprint_clear
+
+POLICIES = ("classifier", "forward", "oracle")
+TURN_IN_PLACE = -1  # Trajectory.action of a nothing-afforded step
+# bumped whenever the loop changes what a run does, so that `compare` never resumes an older run's parts
+WANDER_VERSION = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class WanderConfig:
+    """steps: actions per run. physics: the actions, the robot and their simulation. perception: the
+    robot's scanner and features (its `scene` is unused: the room is an argument; its robot must be the
+    physics robot). push_threshold: an object moved more than this (m) in a step was pushed.
+    turn_tolerance: overlap (m) a nothing-afforded kinematic turn in place may have with an object or wall
+    (the robot is often in contact after a stall). resimulate: the most re-simulations of an action with
+    the objects it ran into unsimulated forced in; overlap_tolerance: the overlap (m) of such an object
+    with the robot's or a moved object's final footprint that calls for one (module docstring, step 5)."""
+
+    steps: int = 100
+    physics: ph.PhysicsConfig = ph.PhysicsConfig()
+    perception: PerceptionConfig = PerceptionConfig()
+    push_threshold: float = 0.05
+    turn_tolerance: float = 0.01
+    resimulate: int = 3
+    overlap_tolerance: float = 0.005
+
+    def __post_init__(self):
+        check(isinstance(self.steps, int) and 1 <= self.steps <= 100_000, "steps", "an integer in [1, 100000]",
+              self.steps)
+        check(isinstance(self.physics, ph.PhysicsConfig), "physics", "a PhysicsConfig", self.physics)
+        check(isinstance(self.perception, PerceptionConfig), "perception", "a PerceptionConfig", self.perception)
+        check(self.perception.robot == self.physics.robot, "perception.robot", "physics.robot (one robot)",
+              self.perception.robot)
+        check(0.0 < self.push_threshold <= 1.0, "push_threshold", "in (0, 1] m", self.push_threshold)
+        check(0.0 <= self.turn_tolerance <= 0.1, "turn_tolerance", "in [0, 0.1] m", self.turn_tolerance)
+        check(isinstance(self.resimulate, int) and 0 <= self.resimulate <= 10, "resimulate",
+              "an integer in [0, 10]", self.resimulate)
+        check(0.0 <= self.overlap_tolerance <= 0.05, "overlap_tolerance", "in [0, 0.05] m", self.overlap_tolerance)
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.physics.angles_deg)
+
+    @property
+    def n_features(self) -> int:
+        return n_features(self.perception.scanner, self.perception.features)
+
+
+# ----------------------------------------------------------------------------------------------
+# The controller's pieces (pure)
+
+def priority_groups(angles_deg) -> np.ndarray:
+    """(A,) int rank of each action's |angle| among the distinct |angles| (0: the smallest, forward)."""
+    mags = np.round(np.abs(np.asarray(angles_deg, np.float64)), 6)
+    return np.searchsorted(np.unique(mags), mags)
+
+
+def priority_order(key: jax.Array, angles_deg) -> jax.Array:
+    """(A,) action indices in priority order: by increasing |angle| (forward first), actions of equal
+    |angle| (a +-turn pair) in a random order drawn from `key`."""
+    groups = jnp.asarray(priority_groups(angles_deg), jnp.float32)
+    # a uniform jitter in [0, 0.5) only reorders within a group: groups are >= 1 apart
+    return jnp.argsort(groups + 0.5 * jax.random.uniform(key, groups.shape)).astype(jnp.int32)
+
+
+def choose(afforded: jax.Array, order: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The first afforded action in `order`: (any afforded () bool, action index () int32; order[0] when
+    none is afforded). afforded: (A,) bool; order: (A,) int32."""
+    ok = afforded[order]
+    return jnp.any(ok), order[jnp.argmax(ok)]
+
+
+def failed_from_state(failed: jax.Array, go: jax.Array, chosen: jax.Array, executed: jax.Array,
+                      turned: jax.Array) -> jax.Array:
+    """(A,) bool: the actions that failed (were chosen and not executed) from the state the next step
+    starts in. The step's chosen action joins them when it was not executed; they are forgotten once the
+    state changed: an executed action, or a turn in place on a nothing-afforded step (go False, turned)."""
+    changed = executed | (~go & turned)
+    tried = go & ~executed & (jnp.arange(failed.shape[-1]) == chosen)
+    return jnp.where(changed, False, failed | tried)
+
+
+def turn_in_place(scene: Scene, pose: jax.Array, key: jax.Array, angle: float, robot: RobotConfig = RobotConfig(),
+                  tolerance: float = 0.01) -> tuple[jax.Array, jax.Array]:
+    """The nothing-afforded move: pose (3,) after turning in place by `angle` rad to a random side, or to
+    the other side if the first is blocked, or the same pose if both are (returns (pose, turned () bool)).
+    A side is free when the robot's footprint is clear (`scene.footprint_clear`, `tolerance` m of overlap
+    allowed) at 1/3, 2/3 and all of the turn."""
+    first = jnp.where(jax.random.bernoulli(key), 1.0, -1.0)
+    sides = jnp.stack([first, -first])
+    frac = jnp.array([1 / 3, 2 / 3, 1.0])
+    yaws = pose[2] + sides[:, None] * angle * frac[None]                                  # (2, 3)
+    poses = jnp.concatenate([jnp.broadcast_to(pose[:2], (2, 3, 2)), yaws[..., None]], -1)
+    free = jax.vmap(jax.vmap(lambda p: footprint_clear(scene, p, robot, clearance=-tolerance)))(poses).all(-1)
+    yaw = jnp.where(free[0], yaws[0, -1], jnp.where(free[1], yaws[1, -1], pose[2]))
+    return jnp.stack([pose[0], pose[1], _wrap(yaw)]), jnp.any(free)
+
+
+def _wrap(a):
+    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
+
+
+def yaw_of(kind: jax.Array, quat: jax.Array) -> jax.Array:
+    """(K,) scene yaw of objects of `kind` (K,) at orientation quat (K, 4) (w, x, y, z): the heading of
+    the local x axis, or of the axis (local z) of a lying cylinder; 0 for spheres (as `random_scene`)."""
+    w, x, y, z = (quat[..., i] for i in range(4))
+    yaw_x = jnp.arctan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
+    yaw_z = jnp.arctan2(2 * (y * z - w * x), 2 * (x * z + w * y))
+    return jnp.where(kind == sc.SPHERE, 0.0, jnp.where(kind == sc.LYING_CYLINDER, yaw_z, yaw_x))
+
+
+def _room_index(ep: ph.Episode, n_slots: int) -> jax.Array:
+    """(K,) the room object of each episode slot; inactive slots get n_slots, which a scatter with
+    mode="drop" leaves out."""
+    return jnp.where(ep.active, ep.index, n_slots)
+
+
+def apply_outcome(scene: Scene, ep: ph.Episode, out: ph.Outcome) -> Scene:
+    """The scene after an episode: each active slot's object (at scene slot ep.index) gets its final
+    centre (x, y) and yaw. Inactive slots change nothing."""
+    idx = _room_index(ep, scene.n_slots)
+    xy = scene.xy.at[idx].set(out.object_pos[:, :2].astype(scene.xy.dtype), mode="drop")
+    yaw = scene.yaw.at[idx].set(yaw_of(ep.kind, out.object_quat).astype(scene.yaw.dtype), mode="drop")
+    return dataclasses.replace(scene, xy=xy, yaw=yaw)
+
+
+def simulated_mask(n_slots: int, ep: ph.Episode) -> jax.Array:
+    """(N,) bool: the room's objects that the episode simulates (its active slots)."""
+    return jnp.zeros(n_slots, bool).at[_room_index(ep, n_slots)].set(True, mode="drop")
+
+
+def near_robot(scene: Scene, pose: jax.Array, robot: RobotConfig = RobotConfig(), margin: float = 0.02) -> jax.Array:
+    """(N,) bool: valid objects whose footprint comes within `margin` (m) of the circle the robot's
+    footprint sweeps when it turns in place at `pose`."""
+    radius = 0.5 * math.hypot(robot.length, robot.width)
+    yaw, hx, hy, rho = sc.footprint(scene)
+    gap = sc.footprints_gap(pose[:2], 0.0, 0.0, 0.0, radius, scene.xy, yaw, hx, hy, rho)
+    return scene.valid & (gap < margin)
+
+
+def moved_objects(scene: Scene, ep: ph.Episode, out: ph.Outcome, threshold: float = 1e-3) -> jax.Array:
+    """(N,) bool: the room's objects that the episode simulated and moved more than `threshold` (m) on
+    the floor."""
+    travel = jnp.zeros(scene.n_slots).at[_room_index(ep, scene.n_slots)].set(
+        jnp.linalg.norm(out.object_pos[:, :2] - ep.pos[:, :2], axis=-1), mode="drop")
+    return simulated_mask(scene.n_slots, ep) & (travel > threshold)
+
+
+def missed_objects(scene: Scene, ep: ph.Episode, out: ph.Outcome, tolerance: float,
+                   robot: RobotConfig = RobotConfig()) -> jax.Array:
+    """(N,) bool: valid objects the episode did not simulate that overlap, by more than `tolerance` (m),
+    the robot's final footprint, or the final footprint of an object the episode moved by more than
+    `tolerance` deeper than that object's footprint overlapped it at the start. Every object rests on the
+    floor, so footprints decide; the growth matters for round objects, whose footprints overlap while
+    they touch (two spheres of radii r1 and r2 by (sqrt(r1) - sqrt(r2))^2)."""
+    simulated = simulated_mask(scene.n_slots, ep)
+    after = apply_outcome(scene, ep, out)
+    yaw, hx, hy, rho = sc.footprint(after)
+    pose = out.robot_pose
+    robot_gap = sc.footprints_gap(pose[:2], pose[2], 0.5 * robot.length, 0.5 * robot.width, 0.0,
+                                  after.xy, yaw, hx, hy, rho)
+    moved = moved_objects(scene, ep, out)
+    pair = lambda a: a[:, None]
+
+    def gaps(s, fp):
+        y, x, h, r = fp
+        return sc.footprints_gap(pair(s.xy), pair(y), pair(x), pair(h), pair(r),
+                                 s.xy[None], y[None], x[None], h[None], r[None])      # (N, N)
+    before, now = gaps(scene, sc.footprint(scene)), gaps(after, (yaw, hx, hy, rho))
+    deeper = (now < -tolerance) & (now < jnp.minimum(before, 0.0) - tolerance)
+    hit_by_moved = jnp.any(moved[:, None] & deeper, axis=0)
+    return scene.valid & ~simulated & ((robot_gap < -tolerance) | hit_by_moved)
+
+
+def overflows(scene: Scene, force: jax.Array, slots) -> jax.Array:
+    """() bool: some kind group has more forced valid objects than `slots` (its `PhysicsConfig.slots`)
+    holds, so that no episode can simulate them all."""
+    group = ph.kind_group(scene.kind)
+    counts = jnp.sum((force & scene.valid)[:, None] & (group[:, None] == jnp.arange(3)), axis=0)
+    return jnp.any(counts > jnp.asarray(slots))
+
+
+# ----------------------------------------------------------------------------------------------
+# The loop
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class WanderState:
+    """The loop's carry between steps. scene: the room as it is now (N slots). pose: (3,) the robot's
+    (x, y, yaw) (m, rad). failed: (A,) bool the actions that could not be executed from this very state."""
+
+    scene: Scene
+    pose: jax.Array
+    failed: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Step:
+    """One step's record; `lax.scan` stacks each field along a leading (T,) axis into the `Trajectory`
+    field of the same name. pose (3,), object_xy (N, 2), object_yaw (N,): the state the step starts from
+    (the Trajectory's poses, object_xy, object_yaw, which gain the final state)."""
+
+    pose: jax.Array
+    object_xy: jax.Array
+    object_yaw: jax.Array
+    afforded: jax.Array
+    action: jax.Array
+    no_affordance: jax.Array
+    stuck: jax.Array
+    flagged: jax.Array
+    missed: jax.Array
+    overflow: jax.Array
+    stalled: jax.Array
+    contact: jax.Array
+    first_kind: jax.Array
+    displacement: jax.Array
+    distance: jax.Array
+    pushed: jax.Array
+
+
+_STATE_FIELDS = ("pose", "object_xy", "object_yaw")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class _Resimulation:
+    """The re-simulation loop's carry. tries: () int32 re-simulations so far. force: (N,) bool the objects
+    the next episode must hold. episode, outcome: the latest simulation. missed: (N,) bool the objects it
+    left out and ran into. overflow: () bool force outnumbers some kind group's slots."""
+
+    tries: jax.Array
+    force: jax.Array
+    episode: ph.Episode
+    outcome: ph.Outcome
+    missed: jax.Array
+    overflow: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """One run of T steps in a room of N object slots (A actions, K simulated slots); leading axes added
+    by vmap. Units m, rad.
+
+    poses: (T + 1, 3) robot (x, y, yaw) before each step and at the end. object_xy: (T + 1, N, 2) and
+    object_yaw: (T + 1, N): the room before each step and at the end. afforded: (T, A) bool the policy's
+    answer per action. action: (T,) int32 executed action, TURN_IN_PLACE (-1) when nothing was afforded.
+    no_affordance (nothing afforded, or every afforded action already failed from this state), stuck
+    (no_affordance and no free side to turn to), flagged, missed, stalled,
+    overflow, contact: (T,) bool; flagged: the chosen action was not executed, because physics flagged its
+    episode or because it still ran into objects left out of it after the last re-simulation (missed);
+    overflow: missed because one kind's objects to simulate outnumbered its slots.
+    first_kind: (T,) int32 kind of the first object touched (-1 none). displacement: (T,) robot travel
+    along the action's heading (0 unless an action was executed). distance: (T,) robot (x, y) travel.
+    pushed: (T, N) bool objects moved more than push_threshold in the step. valid: (N,) bool; kind: (N,)
+    int32 the room's objects.
+    """
+
+    poses: jax.Array
+    object_xy: jax.Array
+    object_yaw: jax.Array
+    afforded: jax.Array
+    action: jax.Array
+    no_affordance: jax.Array
+    stuck: jax.Array
+    flagged: jax.Array
+    missed: jax.Array
+    overflow: jax.Array
+    stalled: jax.Array
+    contact: jax.Array
+    first_kind: jax.Array
+    displacement: jax.Array
+    distance: jax.Array
+    pushed: jax.Array
+    valid: jax.Array
+    kind: jax.Array
+
+
+def _trajectory(steps: Step, end: WanderState, start: Scene) -> Trajectory:
+    """The Trajectory of the stacked Step records (T,), the states closed by the final one."""
+    cat = lambda seq, last: jnp.concatenate([seq, last[None]], 0)
+    events = {f.name: getattr(steps, f.name) for f in dataclasses.fields(Step) if f.name not in _STATE_FIELDS}
+    return Trajectory(poses=cat(steps.pose, end.pose), object_xy=cat(steps.object_xy, end.scene.xy),
+                      object_yaw=cat(steps.object_yaw, end.scene.yaw), valid=start.valid, kind=start.kind, **events)
+
+
+def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier", rooms: int = 1):
+    """Returns `wander(classifiers, scene, pose, key) -> Trajectory`, pure and jitted; `jax.vmap` over
+    (scene, pose, key) runs many rooms at once (classifiers: None for the "forward" and "oracle"
+    policies, or shared with in_axes None). policy: "classifier", "forward" or "oracle" (static).
+    rooms: with physics engine "warp", the most rooms vmapped at once (it sizes Warp's contact buffer).
+    Randomness per step t: fold_in(key, t) split into the scan noise, the tie-break of the priority
+    order and the side of a nothing-afforded turn, so runs of different policies with one key share them.
+    """
+    check(policy in POLICIES, "policy", f"one of {', '.join(POLICIES)}", policy)
+    pc = config.physics
+    robot = pc.robot
+    angles_deg = pc.angles_deg
+    angles = jnp.deg2rad(jnp.asarray(angles_deg, jnp.float32))
+    forward = int(np.argmin(np.abs(angles_deg)))
+    largest = math.radians(max(abs(a) for a in angles_deg))
+    worlds = rooms * (len(angles_deg) if policy == "oracle" else 1) if pc.engine == "warp" else None
+    simulate = ph.make_simulator(pc, worlds=worlds)
+    threshold = pc.success_fraction * pc.expected
+    scanner, feat_cfg = config.perception.scanner, config.perception.features
+
+    def resimulated(scene, pose, angle, force, ep, out, go):
+        """(episode, outcome, objects still missed, overflow) after re-simulating with the missed objects
+        forced in (only for an action that is to be executed: go). The objects a simulation moved stay
+        forced, so that forcing new ones cannot evict them; once a kind's forced objects outnumber its
+        slots, no episode holds them all and the loop stops there (overflow)."""
+        def checked(tries, force, ep, out):
+            missed = missed_objects(scene, ep, out, config.overlap_tolerance, robot)
+            wanted = force | missed | moved_objects(scene, ep, out)
+            return _Resimulation(tries, wanted, ep, out, missed, overflows(scene, wanted, pc.slots))
+
+        def again(c: _Resimulation) -> _Resimulation:
+            ep = ph.make_episode(scene, pose, angle, pc, c.force)
+            return checked(c.tries + 1, c.force, ep, simulate(ep))
+
+        def more(c: _Resimulation) -> jax.Array:
+            return go & (c.tries < config.resimulate) & jnp.any(c.missed) & ~c.overflow
+
+        end = jax.lax.while_loop(more, again, checked(0, force, ep, out))
+        missed = jnp.any(end.missed)
+        return end.episode, end.outcome, missed, missed & end.overflow
+
+    def step(classifiers, state: WanderState, t, key) -> tuple[WanderState, Step]:
+        scene, pose = state.scene, state.pose
+        k_scan, k_tie, k_turn = jax.random.split(jax.random.fold_in(key, t), 3)
+        near = near_robot(scene, pose, robot)
+        order = priority_order(k_tie, angles_deg)
+        if policy == "classifier":
+            x = features(scan(scene, pose, k_scan, scanner), scanner, feat_cfg)
+            afforded = classifiers.decision(x) > 0
+        elif policy == "forward":
+            afforded = jnp.arange(len(angles_deg)) == forward
+        else:
+            eps = jax.vmap(ph.make_episode, in_axes=(None, None, 0, None, None))(scene, pose, angles, pc, near)
+            outs = jax.vmap(simulate)(eps)
+            afforded = outs.traversable
+        # an action that could not be executed from this very state is not tried again from it
+        go, chosen = choose(afforded & ~state.failed, order)
+        if policy == "oracle":  # the chosen action's episode was simulated already
+            ep, out = jax.tree.map(lambda a: a[chosen], (eps, outs))
+        else:
+            ep = ph.make_episode(scene, pose, angles[chosen], pc, near)
+            out = simulate(ep)
+        ep, out, missed, overflow = resimulated(scene, pose, angles[chosen], near, ep, out, go)
+        turned_pose, turned = turn_in_place(scene, pose, k_turn, largest, robot, config.turn_tolerance)
+        executed = go & ~out.flagged & ~missed
+        moved = apply_outcome(scene, ep, out)
+        new_pose = jnp.where(executed, out.robot_pose.astype(pose.dtype), jnp.where(go, pose, turned_pose))
+        new = WanderState(scene=jax.tree.map(lambda a, b: jnp.where(executed, a, b), moved, scene),
+                          pose=new_pose.at[2].set(_wrap(new_pose[2])),
+                          failed=failed_from_state(state.failed, go, chosen, executed, turned))
+        travel = jnp.zeros(scene.n_slots).at[_room_index(ep, scene.n_slots)].set(out.object_travel, mode="drop")
+        record = Step(pose=pose, object_xy=scene.xy, object_yaw=scene.yaw, afforded=afforded,
+                      action=jnp.where(go, chosen, TURN_IN_PLACE).astype(jnp.int32),
+                      no_affordance=~go, stuck=~go & ~turned, flagged=go & ~executed,
+                      missed=go & missed, overflow=go & overflow,
+                      stalled=executed & (out.displacement < threshold), contact=executed & out.contact,
+                      first_kind=jnp.where(executed, out.first_kind, -1).astype(jnp.int32),
+                      displacement=jnp.where(executed, out.displacement, 0.0),
+                      distance=jnp.linalg.norm(new.pose[:2] - pose[:2]),
+                      pushed=executed & (travel > config.push_threshold))
+        return new, record
+
+    @jax.jit
+    def wander(classifiers: Classifiers | None, scene: Scene, pose: jax.Array, key: jax.Array) -> Trajectory:
+        start = WanderState(scene=scene, pose=jnp.asarray(pose, jnp.float32), failed=jnp.zeros(len(angles_deg), bool))
+        end, steps = jax.lax.scan(lambda s, t: step(classifiers, s, t, key), start, jnp.arange(config.steps))
+        return _trajectory(steps, end, scene)
+
+    return wander
+
+
+def final_scene(scene: Scene, traj: Trajectory) -> Scene:
+    """The room at the end of a run (one, unbatched)."""
+    return dataclasses.replace(scene, xy=traj.object_xy[-1], yaw=traj.object_yaw[-1])
+
+
+# ----------------------------------------------------------------------------------------------
+# Metrics
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Metrics:
+    """A run's numbers (`metrics`), () or (K,) arrays; vmap adds a room axis. Counts are over the T steps.
+
+    steps; distance (m, robot x-y travel in all) and distance_per_action; action_counts (A + 1,): per
+    action, then nothing-afforded turns in place; no_affordance, stuck, flagged (missed among them, and
+    overflow among those); stalls and stalls_per_100 (per 100 steps); stalls_against_objects (the robot
+    touched an object it did not move) and its split stalls_by_kind (4,) by the first kind touched,
+    stalls_against_walls; push_events (object pushes, summed over steps), pushed_by_kind (4,) of them by
+    kind, objects_pushed (distinct objects pushed at least once) and objects_pushed_by_kind (4,). Spheres
+    and lying cylinders are where the robot drives through (it cannot drive over anything), so their
+    pushes are the 'driven through' counts.
+    """
+
+    steps: jax.Array
+    distance: jax.Array
+    distance_per_action: jax.Array
+    action_counts: jax.Array
+    no_affordance: jax.Array
+    stuck: jax.Array
+    flagged: jax.Array
+    missed: jax.Array
+    overflow: jax.Array
+    stalls: jax.Array
+    stalls_per_100: jax.Array
+    stalls_against_objects: jax.Array
+    stalls_by_kind: jax.Array
+    stalls_against_walls: jax.Array
+    push_events: jax.Array
+    pushed_by_kind: jax.Array
+    objects_pushed: jax.Array
+    objects_pushed_by_kind: jax.Array
+
+
+def metrics(traj: Trajectory, n_actions: int) -> Metrics:
+    """The `Metrics` of one run (jnp; vmap over a batch of Trajectories adds a room axis)."""
+    T = traj.action.shape[-1]
+    kinds = jnp.arange(4)
+    hist = jnp.sum(traj.action[..., None] == jnp.concatenate([jnp.arange(n_actions), jnp.array([TURN_IN_PLACE])]),
+                   axis=-2)
+    stall_obj = traj.stalled & (traj.first_kind >= 0)
+    kind_hit = traj.first_kind[..., None] == kinds                                        # (T, 4)
+    onehot = (traj.kind[..., None] == kinds) & traj.valid[..., None]                      # (N, 4)
+    pushes = traj.pushed.astype(jnp.int32)                                                # (T, N)
+    ever = jnp.any(traj.pushed, axis=-2)                                                  # (N,)
+    stalls = jnp.sum(traj.stalled, -1)
+    dist = jnp.sum(traj.distance, -1)
+    return Metrics(
+        steps=jnp.full_like(stalls, T), distance=dist, distance_per_action=dist / T, action_counts=hist,
+        no_affordance=jnp.sum(traj.no_affordance, -1), stuck=jnp.sum(traj.stuck, -1),
+        flagged=jnp.sum(traj.flagged, -1), missed=jnp.sum(traj.missed, -1), overflow=jnp.sum(traj.overflow, -1),
+        stalls=stalls,
+        stalls_per_100=100.0 * stalls / T,
+        stalls_against_objects=jnp.sum(stall_obj, -1),
+        stalls_by_kind=jnp.sum(stall_obj[..., None] & kind_hit, -2),
+        stalls_against_walls=jnp.sum(traj.stalled & (traj.first_kind < 0), -1),
+        push_events=jnp.sum(pushes, (-2, -1)),
+        pushed_by_kind=jnp.sum(jnp.sum(pushes, -2)[..., None] * onehot, -2),
+        objects_pushed=jnp.sum(ever, -1), objects_pushed_by_kind=jnp.sum(ever[..., None] & onehot, -2))
+
+
+def metrics_json(m: Metrics, angles_deg) -> dict:
+    """One run's `metrics` (unbatched) as plain JSON, fields in `Metrics` order: named actions and kinds."""
+    kinds = {name: i for i, name in enumerate(sc.KIND_NAMES)}
+    values = {f.name: np.asarray(getattr(m, f.name)) for f in dataclasses.fields(m)}
+    out = {k: (float(v) if v.dtype.kind == "f" else int(v)) for k, v in values.items() if v.ndim == 0}
+    out["distance"] = round(out["distance"], 4)
+    out["distance_per_action"] = round(out["distance_per_action"], 4)
+    out["stalls_per_100"] = round(out["stalls_per_100"], 3)
+    h = values["action_counts"]
+    out["actions_taken"] = {**{f"{a:+g} deg": int(h[i]) for i, a in enumerate(angles_deg)},
+                            "turn in place (nothing afforded)": int(h[-1])}
+    for key in ("stalls_by_kind", "pushed_by_kind", "objects_pushed_by_kind"):
+        out[key] = {name: int(values[key][i]) for name, i in kinds.items()}
+    out["spheres_pushed"] = out["objects_pushed_by_kind"]["sphere"]
+    out["lying_cylinders_pushed"] = out["objects_pushed_by_kind"]["lying cylinder"]
+    return out
