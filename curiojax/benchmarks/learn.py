@@ -108,7 +108,7 @@ def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = N
     device = jax.devices()[0]
     on_cpu = device.platform == "cpu"
     X, y, X_test, y_test = synthetic(sizes["n_pool"], sizes["n_test"], sizes["n_features"], sizes["n_actions"])
-    cfg = GridConfig(cells=PAPER_CELLS, orderings=sizes["n_orderings"], n_select=sizes["n_select"])
+    cfg = GridConfig(cells=PAPER_CELLS, orderings=sizes["orderings"], n_select=sizes["n_select"])
     data = LearnData.create(X, y, X_test, y_test)
     run_cfg = dataclasses.replace(cfg, orderings=1) if on_cpu and not quick else cfg
     jax_fig = time_jax(data, run_cfg)

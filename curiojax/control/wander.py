@@ -264,64 +264,16 @@ class WanderState:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Step:
-    """One step's record; `lax.scan` stacks each field along a leading (T,) axis into the `Trajectory`
-    field of the same name. pose (3,), object_xy (N, 2), object_yaw (N,): the state the step starts from
-    (the Trajectory's poses, object_xy, object_yaw, which gain the final state)."""
-
-    pose: jax.Array
-    object_xy: jax.Array
-    object_yaw: jax.Array
-    afforded: jax.Array
-    action: jax.Array
-    no_affordance: jax.Array
-    stuck: jax.Array
-    flagged: jax.Array
-    missed: jax.Array
-    overflow: jax.Array
-    stalled: jax.Array
-    contact: jax.Array
-    first_kind: jax.Array
-    displacement: jax.Array
-    distance: jax.Array
-    pushed: jax.Array
-
-
-_STATE_FIELDS = ("pose", "object_xy", "object_yaw")
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class _Resimulation:
-    """The re-simulation loop's carry. tries: () int32 re-simulations so far. force: (N,) bool the objects
-    the next episode must hold. episode, outcome: the latest simulation. missed: (N,) bool the objects it
-    left out and ran into. overflow: () bool force outnumbers some kind group's slots."""
-
-    tries: jax.Array
-    force: jax.Array
-    episode: ph.Episode
-    outcome: ph.Outcome
-    missed: jax.Array
-    overflow: jax.Array
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class Trajectory:
-    """One run of T steps in a room of N object slots (A actions, K simulated slots); leading axes added
-    by vmap. Units m, rad.
-
-    poses: (T + 1, 3) robot (x, y, yaw) before each step and at the end. object_xy: (T + 1, N, 2) and
-    object_yaw: (T + 1, N): the room before each step and at the end. afforded: (T, A) bool the policy's
-    answer per action. action: (T,) int32 executed action, TURN_IN_PLACE (-1) when nothing was afforded.
+    """One step's record (A actions, N object slots; units m, rad). poses (3,), object_xy (N, 2),
+    object_yaw (N,): the robot and the room the step starts from. afforded: (A,) bool the policy's answer
+    per action. action: () int32 executed action, TURN_IN_PLACE (-1) when nothing was afforded.
     no_affordance (nothing afforded, or every afforded action already failed from this state), stuck
-    (no_affordance and no free side to turn to), flagged, missed, stalled,
-    overflow, contact: (T,) bool; flagged: the chosen action was not executed, because physics flagged its
-    episode or because it still ran into objects left out of it after the last re-simulation (missed);
-    overflow: missed because one kind's objects to simulate outnumbered its slots.
-    first_kind: (T,) int32 kind of the first object touched (-1 none). displacement: (T,) robot travel
-    along the action's heading (0 unless an action was executed). distance: (T,) robot (x, y) travel.
-    pushed: (T, N) bool objects moved more than push_threshold in the step. valid: (N,) bool; kind: (N,)
-    int32 the room's objects.
+    (no_affordance and no free side to turn to), flagged, missed, overflow, stalled, contact: () bool;
+    flagged: the chosen action was not executed, because physics flagged its episode or because it still
+    ran into objects left out of it after the last re-simulation (missed); overflow: missed because one
+    kind's objects to simulate outnumbered its slots. first_kind: () int32 kind of the first object
+    touched (-1 none). displacement: () robot travel along the action's heading (0 unless an action was
+    executed). distance: () robot (x, y) travel. pushed: (N,) bool objects moved more than push_threshold.
     """
 
     poses: jax.Array
@@ -340,16 +292,43 @@ class Trajectory:
     displacement: jax.Array
     distance: jax.Array
     pushed: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Trajectory(Step):
+    """One run of T steps: every `Step` field stacked along a leading (T,) axis, except that the state
+    fields poses (T + 1, 3), object_xy (T + 1, N, 2) and object_yaw (T + 1, N) also hold the state at the
+    end; valid: (N,) bool and kind: (N,) int32 the room's objects. Leading axes added by vmap."""
+
     valid: jax.Array
     kind: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class _Resimulation:
+    """The re-simulation loop's carry. tries: () int32 re-simulations so far. force: (N,) bool the objects
+    the next episode must hold. episode, outcome: the latest simulation. missed: (N,) bool the objects it
+    left out and ran into. overflow: () bool force outnumbers some kind group's slots."""
+
+    tries: jax.Array
+    force: jax.Array
+    episode: ph.Episode
+    outcome: ph.Outcome
+    missed: jax.Array
+    overflow: jax.Array
+
+
 
 
 def _trajectory(steps: Step, end: WanderState, start: Scene) -> Trajectory:
     """The Trajectory of the stacked Step records (T,), the states closed by the final one."""
     cat = lambda seq, last: jnp.concatenate([seq, last[None]], 0)
-    events = {f.name: getattr(steps, f.name) for f in dataclasses.fields(Step) if f.name not in _STATE_FIELDS}
-    return Trajectory(poses=cat(steps.pose, end.pose), object_xy=cat(steps.object_xy, end.scene.xy),
-                      object_yaw=cat(steps.object_yaw, end.scene.yaw), valid=start.valid, kind=start.kind, **events)
+    fields = {f.name: getattr(steps, f.name) for f in dataclasses.fields(Step)}
+    fields.update(poses=cat(steps.poses, end.pose), object_xy=cat(steps.object_xy, end.scene.xy),
+                  object_yaw=cat(steps.object_yaw, end.scene.yaw))
+    return Trajectory(**fields, valid=start.valid, kind=start.kind)
 
 
 def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier", rooms: int = 1):
@@ -423,7 +402,7 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
                           pose=new_pose.at[2].set(_wrap(new_pose[2])),
                           failed=failed_from_state(state.failed, go, chosen, executed, turned))
         travel = jnp.zeros(scene.n_slots).at[_room_index(ep, scene.n_slots)].set(out.object_travel, mode="drop")
-        record = Step(pose=pose, object_xy=scene.xy, object_yaw=scene.yaw, afforded=afforded,
+        record = Step(poses=pose, object_xy=scene.xy, object_yaw=scene.yaw, afforded=afforded,
                       action=jnp.where(go, chosen, TURN_IN_PLACE).astype(jnp.int32),
                       no_affordance=~go, stuck=~go & ~turned, flagged=go & ~executed,
                       missed=go & missed, overflow=go & overflow,
