@@ -179,6 +179,8 @@ def parse(text: str, name: str = "sweep", source: str = "sweep file") -> SweepCo
 def _parse_data(t: dict) -> dict[str, Any]:
     keys = specs(DataConfig)
     _known(t, tuple(keys), "data.")
+    check(not ("density" in t and "objects" in t), "data.density", "given without data.objects (it sets them)",
+          t.get("density"))
     out = dict(DATA_DEFAULTS)
     out.update({k: keys[k][0].parse(v, f"data.{k}") for k, v in t.items()})
     return out

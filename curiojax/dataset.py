@@ -122,6 +122,9 @@ class DataConfig:
     (MuJoCo's C `mj_step` on the host's cores, `physics.ReferencePool`, the same model) or "auto" (resolved at construction: "c" when JAX's default backend is the
     CPU, else "mjx"); the resolved engine is in the hash. physics: the labels (`physics.PhysicsConfig`);
     engine "mjx" and "warp" set physics.engine ("c" steps the model of the physics.engine given).
+    density: objects per m² (sets objects from room_size). wall_margin, turn_clearance: how the robot is
+    set down (`scene.RobotConfig`). rolling_mass, blocking_mass: per-kind masses (`PhysicsConfig`). These
+    world knobs change the robot's and the physics' values only where set (not 0 / None).
     perception: robot, scanner and features (`perception.PerceptionConfig`); its scene is the room
     statistics, with n_objects = objects and room_size = room_size; its robot and the scene's max_size
     are the physics' too (`PhysicsConfig.robot`, `max_object_size`).
@@ -137,11 +140,26 @@ class DataConfig:
                       'the same through MuJoCo Warp (needs `pip install warp-lang==1.18.0`), `"c"` MuJoCo\'s C '
                       '`mj_step` on the host\'s cores (same model and checks), `"auto"`: `"c"` when JAX runs on '
                       'the CPU, else `"mjx"` (the resolved engine is in the data hash)', choices=ENGINES)
+    density: float | None = key(None, "objects per m² of floor; when set, objects = round(density × room_size²)",
+                                float, lo=0.0, hi=10.0, optional=True, shown="not set: `objects`")
+    wall_margin: float = key(0.0, "a further gap (m) the robot keeps from the walls when it is set down",
+                             lo=0.0, hi=5.0)
+    turn_clearance: float = key(0.0, "radius (m) around each pose also cleared of objects (0: only the "
+                                "footprint; its corners sweep 0.28 m turning in place)", lo=0.0, hi=5.0)
+    rolling_mass: float | None = key(None, "mass (kg) of spheres and lying cylinders", float, lo=0.1, hi=1000.0,
+                                     optional=True, shown="not set: 40, as every object")
+    blocking_mass: float | None = key(None, "mass (kg) of boxes and upright cylinders", float, lo=0.1, hi=1000.0,
+                                      optional=True, shown="not set: 40, as every object")
     physics: ph.PhysicsConfig = ph.PhysicsConfig()
     perception: PerceptionConfig = PerceptionConfig()
 
     def __post_init__(self):
         validate(self)
+        if self.density is not None:
+            objects = round(self.density * self.room_size ** 2)
+            check(1 <= objects <= 10_000, "density", f"giving 1..10000 objects in a {self.room_size:g} m room",
+                  self.density)
+            object.__setattr__(self, "objects", objects)
         check(isinstance(self.perception, PerceptionConfig), "perception", "a PerceptionConfig", self.perception)
         lo = max(1.0, 4 * self.perception.scene.max_size)  # SceneConfig: objects at most room_size / 4
         check(self.room_size >= lo, "room_size", f"a number in [{lo:g}, 100] m", self.room_size)
@@ -151,13 +169,17 @@ class DataConfig:
         if self.engine == "warp":
             check(ph.warp_installed(), "engine",
                   f'"warp" with warp-lang installed ({ph.WARP_INSTALL}), or "mjx", "c", "auto"', self.engine)
-        physics = dataclasses.replace(self.physics, robot=self.perception.robot,
-                                      max_object_size=self.perception.scene.max_size)
+        # The world knobs override the robot's and the physics' own values only where they are set.
+        poses = {k: getattr(self, k) for k in ("wall_margin", "turn_clearance") if getattr(self, k) != 0.0}
+        robot = dataclasses.replace(self.perception.robot, **poses)
+        masses = {k: getattr(self, k) for k in ("rolling_mass", "blocking_mass") if getattr(self, k) is not None}
+        physics = dataclasses.replace(self.physics, robot=robot, max_object_size=self.perception.scene.max_size,
+                                      **masses)
         if self.engine in ("mjx", "warp"):
             physics = dataclasses.replace(physics, engine=self.engine)
         object.__setattr__(self, "physics", physics)
         scene = dataclasses.replace(self.perception.scene, room_size=self.room_size, n_objects=self.objects)
-        object.__setattr__(self, "perception", dataclasses.replace(self.perception, scene=scene))
+        object.__setattr__(self, "perception", dataclasses.replace(self.perception, scene=scene, robot=robot))
 
     def to_dict(self) -> dict:
         """JSON-ready nested dict (tuples as lists)."""

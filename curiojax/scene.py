@@ -97,13 +97,21 @@ class SceneConfig:
 
 @dataclasses.dataclass(frozen=True)
 class RobotConfig:
-    """The Kurt3D body footprint used for pose sampling (m): length along x, width along y, height."""
+    """The Kurt3D body (m): length along x, width along y, height; and how it is set down in a room.
+
+    pose_tries: uniform poses tried for a free spot. clearance: the gap its footprint keeps from objects
+    and walls. wall_margin: a further gap from the walls (poses near a wall are partly decided by it).
+    turn_clearance: the radius (m) of a circle around the pose centre also cleared of objects when the
+    robot is set down (0: only the footprint), e.g. the circle its corners sweep turning in place
+    (0.28 m), which the scanner, looking ahead, mostly cannot see."""
 
     length: float = 0.45
     width: float = 0.33
     height: float = 0.47
     pose_tries: int = 64
     clearance: float = 0.02
+    wall_margin: float = 0.0
+    turn_clearance: float = 0.0
 
     def __post_init__(self):
         for name in ("length", "width", "height"):
@@ -111,6 +119,8 @@ class RobotConfig:
             check(0.05 <= v <= 2.0, name, "in [0.05, 2] m", v)
         check(1 <= self.pose_tries <= 4096, "pose_tries", "in [1, 4096]", self.pose_tries)
         check(0.0 <= self.clearance <= 1.0, "clearance", "in [0, 1] m", self.clearance)
+        check(0.0 <= self.wall_margin <= 5.0, "wall_margin", "in [0, 5] m", self.wall_margin)
+        check(0.0 <= self.turn_clearance <= 5.0, "turn_clearance", "in [0, 5] m", self.turn_clearance)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -252,8 +262,18 @@ def footprint_clear(scene: Scene, pose: jax.Array, robot: RobotConfig = RobotCon
     return inside & jnp.all((gap >= clearance) | ~scene.valid)
 
 
+def walls_gap(scene: Scene, pose: jax.Array, robot: RobotConfig = RobotConfig()) -> jax.Array:
+    """() the smallest gap (m) between the robot's rectangle at `pose` and the walls (< 0: through one)."""
+    hx, hy = 0.5 * robot.length, 0.5 * robot.width
+    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+    corners = jnp.array([[hx, hy], [hx, -hy], [-hx, hy], [-hx, -hy]])
+    world = pose[:2] + corners @ jnp.array([[c, s], [-s, c]])
+    return 0.5 * scene.room_size - jnp.max(jnp.abs(world))
+
+
 def random_pose(key: jax.Array, scene: Scene, robot: RobotConfig = RobotConfig()) -> tuple[jax.Array, jax.Array]:
-    """Draws a robot pose (3,) = (x, y, yaw) whose footprint is free (see `footprint_clear`).
+    """Draws a robot pose (3,) = (x, y, yaw) whose footprint is free (see `footprint_clear`) and, with
+    `robot.wall_margin`, keeps that much more from the walls.
 
     Tries `robot.pose_tries` uniform poses and returns the first free one with ok=True; when none is
     free it returns the last try with ok=False, so callers can drop or redraw it.
@@ -264,6 +284,8 @@ def random_pose(key: jax.Array, scene: Scene, robot: RobotConfig = RobotConfig()
     yaw = jax.random.uniform(k_yaw, (t, 1), minval=-math.pi, maxval=math.pi)
     cands = jnp.concatenate([xy, yaw], axis=1)
     ok = jax.vmap(footprint_clear, in_axes=(None, 0, None))(scene, cands, robot)
+    if robot.wall_margin > 0:
+        ok &= jax.vmap(lambda p: walls_gap(scene, p, robot))(cands) >= robot.clearance + robot.wall_margin
     first = jnp.where(jnp.any(ok), jnp.argmax(ok), t - 1)
     return cands[first], ok[first]
 
@@ -344,11 +366,15 @@ def save_scene(scene: Scene, path: str | Path) -> None:
 
 def clear_footprint(scene: Scene, pose: jax.Array, robot: RobotConfig = RobotConfig()) -> Scene:
     """The scene with every object that the robot's footprint at `pose` (plus clearance) would overlap
-    taken away, as an experimenter clears the spot before setting the robot down."""
+    taken away, as an experimenter clears the spot before setting the robot down, and with
+    `robot.turn_clearance` every object within that radius of the pose centre too."""
     fyaw, fhx, fhy, frho = footprint(scene)
     gap = footprints_gap(pose[:2], pose[2], 0.5 * robot.length, 0.5 * robot.width, 0.0,
                          scene.xy, fyaw, fhx, fhy, frho)
-    return dataclasses.replace(scene, valid=scene.valid & (gap >= robot.clearance))
+    keep = gap >= robot.clearance
+    if robot.turn_clearance > 0:
+        keep &= footprints_gap(pose[:2], 0.0, 0.0, 0.0, robot.turn_clearance, scene.xy, fyaw, fhx, fhy, frho) >= 0
+    return dataclasses.replace(scene, valid=scene.valid & keep)
 
 
 def place_robot(key: jax.Array, scene: Scene, robot: RobotConfig = RobotConfig()) -> tuple[jax.Array, Scene]:
@@ -360,7 +386,7 @@ def place_robot(key: jax.Array, scene: Scene, robot: RobotConfig = RobotConfig()
     """
     k_free, k_xy, k_yaw = jax.random.split(key, 3)
     pose, ok = random_pose(k_free, scene, robot)
-    margin = 0.5 * math.hypot(robot.length, robot.width) + robot.clearance
+    margin = 0.5 * math.hypot(robot.length, robot.width) + robot.clearance + robot.wall_margin
     xy = jax.random.uniform(k_xy, (2,), minval=-1.0, maxval=1.0) * (0.5 * scene.room_size - margin)
     fallback = jnp.concatenate([xy, jax.random.uniform(k_yaw, (1,), minval=-math.pi, maxval=math.pi)])
     pose = jnp.where(ok, pose, fallback)

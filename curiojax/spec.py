@@ -47,6 +47,7 @@ class Spec:
     allowed: str | None = None
     shown: str | None = None
     parsed: bool = True
+    optional: bool = False
 
     def describe(self) -> str:
         """What is allowed, as an error message says it."""
@@ -62,6 +63,8 @@ class Spec:
 
     def parse(self, value, key: str):
         """value checked against the spec and normalised (3 -> 3.0 for a float key); ConfigError naming key."""
+        if value is None and self.optional:
+            return None
         if self.choices is not None:
             ok = isinstance(value, str) and value in self.choices
         elif self.kind is bool:

@@ -108,6 +108,19 @@ def test_mjx_matches_c_mj_step(mjx_outcomes):
             assert abs(float(ref.displacement) - float(out.displacement[i])) < 0.05, name
 
 
+def test_per_kind_masses_reach_both_engines():
+    """rolling_mass makes a sphere too heavy to push: blocked in C mj_step and in MJX (whose compiled
+    template then writes each slot's mass per episode), rolled away at the default 40 kg."""
+    heavy = dataclasses.replace(CFG, slots=(0, 1, 0), rolling_mass=1000.0)
+    assert heavy.kind_mass == (40.0, 1000.0, 40.0, 1000.0) and not heavy.uniform_mass
+    scene = one_object(sc.SPHERE, [.24] * 3, 0.05)
+    ep = ph.make_episode(scene, POSE, jnp.float32(0.0), heavy)
+    assert not bool(ph.reference_outcome(ep, heavy).traversable)
+    assert bool(ph.reference_outcome(ep, dataclasses.replace(heavy, rolling_mass=None)).traversable)
+    out = jax.jit(ph.make_simulator(heavy))(ep)
+    assert not bool(out.traversable) and not bool(out.flagged) and bool(out.contact)
+
+
 def test_k_nearest_objects_give_the_labels_of_all_objects():
     """C mj_step with the default slots against all objects of the room, random 100-object rooms (12
     episodes here; 48 of 48 agreed in a longer run, see PhysicsConfig.k_objects)."""

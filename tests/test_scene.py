@@ -132,3 +132,26 @@ def test_bad_scene_config_names_the_field():
         sc.SceneConfig(n_objects=-3)
     with pytest.raises(sc.ConfigError, match="room_size"):
         sc.SceneConfig(room_size=0.2)
+
+
+def test_turn_clearance_clears_the_turning_circle_and_wall_margin_keeps_poses_off_the_walls():
+    """The world knobs of `RobotConfig`: with turn_clearance r no object is left within r of the pose
+    centre (0 leaves the scene as the footprint alone clears it); with wall_margin every pose, free or
+    fallback, keeps clearance + margin from the walls."""
+    scene = random_scene(jax.random.PRNGKey(4), sc.SceneConfig())
+    keys = jax.random.split(jax.random.PRNGKey(6), 16)
+    place = lambda robot: jax.jit(jax.vmap(lambda k: sc.place_robot(k, scene, robot)))(keys)
+    base_pose, base = place(sc.RobotConfig())
+    robot = sc.RobotConfig(turn_clearance=0.3, wall_margin=0.25)
+    poses, here = place(robot)
+    fp = sc.footprint(scene)
+    for i in range(len(keys)):
+        disc = sc.footprints_gap(poses[i, :2], 0.0, 0.0, 0.0, 0.3, scene.xy, *fp)
+        assert not np.any(np.asarray(here.valid[i]) & (np.asarray(disc) < 0))
+        assert float(sc.walls_gap(scene, poses[i], robot)) >= 0.02 + 0.25 - 1e-6
+        assert np.all(np.asarray(here.valid[i]) <= np.asarray(scene.valid))
+    assert np.asarray(here.valid).sum() < np.asarray(base.valid).sum()   # the circles took more objects
+    default = jax.jit(jax.vmap(lambda p: sc.clear_footprint(scene, p)))(base_pose)
+    np.testing.assert_array_equal(np.asarray(default.valid), np.asarray(base.valid))
+    with pytest.raises(sc.ConfigError, match="turn_clearance"):
+        sc.RobotConfig(turn_clearance=-0.1)

@@ -332,3 +332,13 @@ def test_old_key_spellings_are_still_read():
     assert config.parse("[learn]\nfeatures = 30\n").learn.n_select == 30
     with pytest.raises(ConfigError, match="learn.n_select"):
         config.parse("[learn]\nfeatures = 0\n")
+
+
+def test_density_sets_the_objects_and_cannot_be_given_with_them():
+    cfg = config.parse("[data]\ndensity = 3.34\nroom_size = 3.0\n")
+    from curiojax import dataset
+    assert dataset.DataConfig(**cfg.data_kwargs).objects == 30
+    with pytest.raises(ConfigError, match="data.density"):
+        config.parse("[data]\ndensity = 3.3\nobjects = 30\n")
+    with pytest.raises(ConfigError, match="data.turn_clearance"):
+        config.parse("[data]\nturn_clearance = -1\n")

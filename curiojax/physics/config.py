@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from curiojax.errors import check
+from curiojax.spec import is_number
 from curiojax.scene import RobotConfig, Scene
 
 ENGINES = ("mjx", "warp")  # who steps the model on the device: MJX in JAX, or MuJoCo Warp through MJX
@@ -57,6 +58,8 @@ class PhysicsConfig:
         cylinder one primitive geom); the C reference compiles the model of the engine given.
         warp_contacts: with "warp", contacts allocated per episode (world), and 4x as many constraint
         rows; an episode that overflows them is flagged.
+    object_mass: every object's mass (kg), whatever its size; rolling_mass (spheres and lying cylinders)
+        and blocking_mass (boxes and upright cylinders) override it per kind (None: object_mass).
     robot: the robot's body (its box and footprint). max_object_size: the largest object size (m), how
         far ahead of the robot a pushed object can carry a contact (the rooms' `SceneConfig.max_size`).
     impl: init-only older spelling of engine ("jax" = "mjx", "warp"); it wins over engine when given.
@@ -79,6 +82,8 @@ class PhysicsConfig:
     lateral_force: float = 100.0
     turn_torque: float = 20.0
     object_mass: float = 40.0
+    rolling_mass: float | None = None
+    blocking_mass: float | None = None
     friction: float = 0.8
     robot_friction: float = 0.1
     max_penetration: float = 0.03
@@ -114,8 +119,23 @@ class PhysicsConfig:
         _c(0.001 <= self.timestep <= 0.02, "timestep", "in [0.001, 0.02] s", self.timestep)
         for name in ("robot_mass", "drive_force", "lateral_force", "turn_torque", "object_mass"):
             _c(getattr(self, name) > 0, name, "positive", getattr(self, name))
+        for name in ("rolling_mass", "blocking_mass"):
+            v = getattr(self, name)
+            _c(v is None or (is_number(v) and 0.1 <= v <= 1000), name, "None (object_mass) or in [0.1, 1000] kg", v)
         _c(0.0 <= self.friction <= 5.0, "friction", "in [0, 5]", self.friction)
         _c(0.0 <= self.robot_friction <= 5.0, "robot_friction", "in [0, 5]", self.robot_friction)
+
+    @property
+    def kind_mass(self) -> tuple[float, float, float, float]:
+        """(4,) mass (kg) of each object kind, by kind code: box, sphere, upright and lying cylinder."""
+        roll = self.object_mass if self.rolling_mass is None else float(self.rolling_mass)
+        block = self.object_mass if self.blocking_mass is None else float(self.blocking_mass)
+        return (block, roll, block, roll)
+
+    @property
+    def uniform_mass(self) -> bool:
+        """Every kind weighs object_mass (the compiled template's masses then never change)."""
+        return all(m == self.object_mass for m in self.kind_mass)
 
     @property
     def k_objects(self) -> int:

@@ -32,7 +32,8 @@ xp=np for the C reference.
   nearest pairs (by bounding sphere) of each same-type group and `max_contact_points` the deepest contacts
   (3 and 48: the constraint solver sees 192 rows instead of ~1,200). Warp and C collide every pair.
 * Walls are planes (every object-wall pair is a cheap plane pair); the floor is a plane.
-* Every object has the same mass `object_mass` (40 kg) and friction 0.8 whatever its size, so that
+* By default every object has the same mass `object_mass` (40 kg; `rolling_mass` and `blocking_mass`
+  set the rolling and the blocking kinds apart) and friction 0.8 whatever its size, so that
   sliding any object needs mu m g = 314 N, far above the 40 N drive (boxes, upright cylinders and lying
   cylinders pushed along their axis block), while a rolling object only needs its inertia accelerated
   (spheres and lying cylinders across the push roll away). 40 kg also keeps the tallest, thinnest objects
@@ -136,7 +137,8 @@ def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) ->
         f'diaginertia="{f(config.robot_mass / 12 * np.array([rw**2 + rh**2, rl**2 + rh**2, rl**2 + rw**2]))}"/>'
         f'<geom name="robot" type="box" size="{rl / 2} {rw / 2} {rh / 2}" {con(_ROBOT)} '
         f'friction="{config.robot_friction}" priority="1"/></body>')
-    inertia = np.asarray(_inertia(e.kind, e.half, config.object_mass))
+    mass = np.asarray(config.kind_mass)[np.asarray(e.kind)]
+    inertia = np.asarray(_inertia(e.kind, e.half, config.object_mass if config.uniform_mass else mass))
     park = np.asarray(_park(config))
     fr = f'friction="{config.friction}"'
     for i, g in enumerate(config.slot_group):
@@ -156,7 +158,7 @@ def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) ->
                     f'<geom name="cyl{i}" type="cylinder" size="{h[0]:.9g} {h[2]:.9g}" {con(_CYL)} {fr}/>')
         world.append(
             f'<body name="obj{i}" pos="{f(pos)}" quat="{f(quat)}" gravcomp="{1 if template or not active else 0}">'
-            f'<freejoint/><inertial pos="0 0 0" mass="{config.object_mass}" diaginertia="{f(inertia[i])}"/>'
+            f'<freejoint/><inertial pos="0 0 0" mass="{float(mass[i])}" diaginertia="{f(inertia[i])}"/>'
             f'{geom}</body>')
     servo = lambda joint, kv, lim: (f'<velocity joint="{joint}" kv="{kv}" forcelimited="true" '
                                     f'forcerange="{-lim} {lim}"/>')

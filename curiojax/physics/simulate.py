@@ -224,10 +224,14 @@ def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0
                        jnp.where(group == 1, half[:, 0], jnp.linalg.norm(half[:, 1:], axis=-1)))
         size = base.geom_size.at[obj_g[box_s]].set(half[box_s]).at[obj_g[sph_s]].set(half[sph_s])
         size = size.at[at.cyl_g].set(half[cyl_s][:, jnp.array([0, 2, 2])])
-        inertia = jnp.where(ep.active[:, None], _inertia(ep.kind, half, config.object_mass), 1.0)
-        inv = base.body_invweight0.at[obj_b].set(
-            jnp.stack([jnp.full(k, 1 / config.object_mass), jnp.mean(1 / inertia, -1)], -1))
-        mx = base.replace(
+        if config.uniform_mass:  # the template's masses hold: written exactly as they always were
+            mass, inv_mass, body_mass = config.object_mass, jnp.full(k, 1 / config.object_mass), base.body_mass
+        else:
+            mass = jnp.asarray(config.kind_mass, jnp.float32)[ep.kind]
+            inv_mass, body_mass = 1 / mass, base.body_mass.at[obj_b].set(mass)
+        inertia = jnp.where(ep.active[:, None], _inertia(ep.kind, half, mass), 1.0)
+        inv = base.body_invweight0.at[obj_b].set(jnp.stack([inv_mass, jnp.mean(1 / inertia, -1)], -1))
+        mx = base.replace(body_mass=body_mass,
             geom_size=size, geom_rbound=base.geom_rbound.at[obj_g].set(rb).at[at.cyl_g].set(rb[cyl_s]),
             body_inertia=base.body_inertia.at[obj_b].set(inertia), body_invweight0=inv,
             body_gravcomp=base.body_gravcomp.at[obj_b].set(jnp.where(ep.active, 0.0, 1.0)),
