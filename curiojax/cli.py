@@ -113,6 +113,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=_command("wander"))
 
+    p = sub.add_parser("audit", help="the learnability ladder of a sweep file's dataset: audit.json, audit.md, "
+                                     "a ladder figure per action")
+    p.add_argument("config", help="sweep TOML file: its [data] (the dataset, the physics) and [learn] (the linear "
+                                  "ceiling's n_select, neighbours, C, scaling)")
+    p.add_argument("--dataset", help="a dataset npz (`curiojax data`; a plain X/y npz gives the learnt rungs only)")
+    p.add_argument("--out", help="output folder (default: results/audit-<config stem>)")
+    p.add_argument("--cache", default="results/cache", help="dataset cache folder (without --dataset)")
+    p.add_argument("--repeat-poses", type=int, default=64, help="test poses re-simulated for repeatability (0: skip)")
+    p.add_argument("--probe-steps", type=int, default=2000, help="AdamW steps of the MLP probe")
+    p.set_defaults(func=_command("audit"))
+
     p = sub.add_parser("report", help="figures and report.md of a results folder")
     p.add_argument("dir", help="results folder written by `curiojax sweep` or `curiojax run`")
     p.set_defaults(func=_command("sweep", "make_report"))

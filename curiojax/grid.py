@@ -263,14 +263,18 @@ def prepare(XT_pool: jax.Array, XT_test: jax.Array, idx: jax.Array, boot: jax.Ar
     return Zp, Zt, K
 
 
-def accuracy(Zp: jax.Array, Zt: jax.Array, y: jax.Array, y_test: jax.Array, alphas: jax.Array) -> jax.Array:
-    """(R,) accuracy on the samples Zt (m, n_test) with labels y_test (n_test,) of R dual models
-    alphas (R, n) over the pool Zp (m, n) with labels y (n,): `learner.primal` with the pool's features
-    as rows, contracting over n without a transposed copy."""
+def decision(Zp: jax.Array, Zt: jax.Array, y: jax.Array, alphas: jax.Array) -> jax.Array:
+    """(R, n_test) decision values on the samples Zt (m, n_test) of R dual models alphas (R, n) over the
+    pool Zp (m, n) with labels y (n,): `learner.primal` with the pool's features as rows, contracting
+    over n without a transposed copy."""
     sa = alphas * (2.0 * y.astype(jnp.float32) - 1.0)
     w = jax.lax.dot_general(sa, Zp, (((1,), (1,)), ((), ())), precision=jax.lax.Precision.HIGHEST)
-    f = jnp.dot(w, Zt, precision=jax.lax.Precision.HIGH) + sa.sum(-1)[:, None]   # (R, n_test)
-    return jnp.mean((f > 0) == (y_test[None] == 1), axis=1)
+    return jnp.dot(w, Zt, precision=jax.lax.Precision.HIGH) + sa.sum(-1)[:, None]
+
+
+def accuracy(Zp: jax.Array, Zt: jax.Array, y: jax.Array, y_test: jax.Array, alphas: jax.Array) -> jax.Array:
+    """(R,) accuracy on Zt with labels y_test (n_test,) of the models of `decision`."""
+    return jnp.mean((decision(Zp, Zt, y, alphas) > 0) == (y_test[None] == 1), axis=1)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "mesh"))

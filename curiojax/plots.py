@@ -271,3 +271,28 @@ def curve_figure(table, labels: list[str]):
     fig.suptitle("Learning curves: median and interquartile range over the orderings")
     fig.tight_layout(rect=(0, 0, 0.82, 0.95))
     return fig
+
+
+# ----------------------------------------------------------------------------------------------
+# The learnability audit
+
+def ladder_figure(entry: dict, title: str):
+    """One action's ladder (`audit.run_audit`'s entry): accuracy and balanced accuracy of each rung on
+    the test room, the majority rate as a line."""
+    rungs = list(entry["rungs"])
+    acc = [entry["rungs"][r]["accuracy"] for r in rungs]
+    bal = [entry["rungs"][r]["balanced_accuracy"] for r in rungs]
+    fig, ax = _figure((5.5, 3.4), 1, 1)
+    x = np.arange(len(rungs))
+    ax.bar(x - 0.2, acc, 0.4, label="accuracy", color="tab:blue")
+    ax.bar(x + 0.2, bal, 0.4, label="balanced accuracy", color="tab:orange")
+    ax.axhline(entry["rungs"]["majority"]["accuracy"], color="k", lw=0.8, ls=":", label="majority rate")
+    ax.set_xticks(x, rungs)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("test room")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    rate = entry["traversable_rate"]["test"]
+    ax.set_title(f"{title}: {100 * rate:.0f}% traversable", fontsize=9)
+    fig.tight_layout()
+    return fig

@@ -388,14 +388,14 @@ def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm
     pool's mean and std, the pool being this cell's bootstrap set), and the learner's dual
     solver (`learner.bootstrap`: LinearSVC's hinge objective with C) is run to convergence
     (max |projected gradient| < svm.tol, at most 100 n coordinate steps; `converged` says which).
-    Returns arrays over the actions: accuracy, train_accuracy (float32, fractions), converged (bool);
-    and features (m)."""
+    Returns arrays over the actions: accuracy, train_accuracy (float32, fractions), converged (bool),
+    decision (A, n_test) the test samples' decision values (margin units); and features (m)."""
     idx = jnp.asarray(actions)
     n = data.X_train.shape[0]
     svm = dataclasses.replace(svm, bootstrap_steps=max(svm.bootstrap_steps, 100 * n))
-    acc, train, conv = _ceiling(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx], m, k, svm, scaling)
+    acc, train, conv, f = _ceiling(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx], m, k, svm, scaling)
     return dict(accuracy=np.asarray(acc), train_accuracy=np.asarray(train), converged=np.asarray(conv),
-                features=np.int64(m))
+                features=np.int64(m), decision=np.asarray(f))
 
 
 @functools.partial(jax.jit, static_argnames=("m", "k", "svm", "scaling"))
@@ -414,8 +414,9 @@ def _ceiling(X, Y, X_test, Y_test, m, k, svm, scaling):
         g = s * state.F - 1.0
         pg = jnp.where(state.alpha <= 0, jnp.minimum(g, 0), jnp.where(state.alpha >= svm.C, jnp.maximum(g, 0), g))
         alpha = state.alpha[None]
-        return (grid.accuracy(Zp, Zt, y, y_test, alpha)[0], grid.accuracy(Zp, Zp, y, y, alpha)[0],
-                jnp.max(jnp.abs(pg)) < svm.tol)
+        f_test = grid.decision(Zp, Zt, y, alpha)[0]
+        return (jnp.mean((f_test > 0) == (y_test == 1)), grid.accuracy(Zp, Zp, y, y, alpha)[0],
+                jnp.max(jnp.abs(pg)) < svm.tol, f_test)
 
     # vmapped, not mapped: the solver's while_loop is a sequential chain of small steps (latency-bound on
     # an accelerator), so the actions run side by side, until the slowest has converged.

@@ -111,7 +111,7 @@ def test_mjx_matches_c_mj_step(mjx_outcomes):
 def test_per_kind_masses_reach_both_engines():
     """rolling_mass makes a sphere too heavy to push: blocked in C mj_step and in MJX (whose compiled
     template then writes each slot's mass per episode), rolled away at the default 40 kg."""
-    heavy = dataclasses.replace(CFG, slots=(0, 1, 0), rolling_mass=1000.0)
+    heavy = dataclasses.replace(CFG, slots=(1, 1, 0), rolling_mass=1000.0)   # an empty box slot: masses differ
     assert heavy.kind_mass == (40.0, 1000.0, 40.0, 1000.0) and not heavy.uniform_mass
     scene = one_object(sc.SPHERE, [.24] * 3, 0.05)
     ep = ph.make_episode(scene, POSE, jnp.float32(0.0), heavy)

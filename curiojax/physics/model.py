@@ -81,8 +81,10 @@ def _con(bit: int, engine: str = "mjx") -> str:
 
 
 def _inertia(kind, half, mass):
-    """(..., 3) principal inertia (kg m^2) about the geom's local axes."""
-    box = mass / 3 * jnp.stack([half[..., 1] ** 2 + half[..., 2] ** 2, half[..., 0] ** 2 + half[..., 2] ** 2,
+    """(..., 3) principal inertia (kg m^2) about the geom's local axes of objects of `kind` (...) and
+    half-sizes `half` (..., 3); mass: one number for all, or (...) per object."""
+    per_axis = mass if np.ndim(mass) == 0 else jnp.asarray(mass)[..., None]
+    box = per_axis / 3 * jnp.stack([half[..., 1] ** 2 + half[..., 2] ** 2, half[..., 0] ** 2 + half[..., 2] ** 2,
                                 half[..., 0] ** 2 + half[..., 1] ** 2], -1)
     r, h = half[..., 0], half[..., 2]
     sphere = jnp.repeat((0.4 * mass * r ** 2)[..., None], 3, -1)

@@ -1,0 +1,18 @@
+"""Balanced accuracy and ROC AUC against scikit-learn on random labels and tied decision values."""
+import numpy as np
+from sklearn.metrics import balanced_accuracy_score, roc_auc_score
+
+from curiojax import scores
+
+
+def test_scores_match_scikit_learn_with_ties():
+    rng = np.random.default_rng(0)
+    for n, p in ((50, 0.5), (300, 0.08), (40, 0.9)):
+        y = (rng.random(n) < p).astype(int)
+        f = np.round(rng.normal(size=n) + 1.5 * y - 0.5, 1)        # rounded: many ties
+        assert abs(scores.roc_auc(y, f) - roc_auc_score(y, f)) < 1e-12
+        assert abs(scores.balanced_accuracy(y, f) - balanced_accuracy_score(y, f > 0)) < 1e-12
+        assert scores.accuracy(y, f) == np.mean((f > 0) == y)
+    y = np.array([0, 0, 1, 0])
+    assert scores.balanced_accuracy(y, -np.ones(4)) == 0.5          # "always blocked" is no better than chance
+    assert scores.roc_auc(np.zeros(4), np.arange(4)) is None
