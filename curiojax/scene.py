@@ -246,29 +246,31 @@ def random_scene(key: jax.Array, config: SceneConfig = SceneConfig()) -> Scene:
     return dataclasses.replace(proto, xy=xy, valid=valid)
 
 
-def footprint_clear(scene: Scene, pose: jax.Array, robot: RobotConfig = RobotConfig(),
-                    clearance: float | None = None) -> jax.Array:
-    """() bool: the robot's rectangle at `pose` (x, y, yaw) lies inside the walls and keeps `clearance`
-    (m; default `robot.clearance`) from every valid object's footprint. A negative clearance tolerates
-    that much overlap (a robot in contact after a stall)."""
-    clearance = robot.clearance if clearance is None else clearance
+def robot_corners(pose: jax.Array, robot: RobotConfig = RobotConfig()) -> jax.Array:
+    """(4, 2) world (x, y) of the corners of the robot's rectangle at `pose` (m)."""
     hx, hy = 0.5 * robot.length, 0.5 * robot.width
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
     corners = jnp.array([[hx, hy], [hx, -hy], [-hx, hy], [-hx, -hy]])
-    world = pose[:2] + corners @ jnp.array([[c, s], [-s, c]])
-    inside = jnp.all(jnp.abs(world) <= 0.5 * scene.room_size - clearance)
+    return pose[:2] + corners @ jnp.array([[c, s], [-s, c]])
+
+
+def footprint_clear(scene: Scene, pose: jax.Array, robot: RobotConfig = RobotConfig(),
+                    clearance: float | None = None, wall_clearance: float | None = None) -> jax.Array:
+    """() bool: the robot's rectangle at `pose` (x, y, yaw) keeps `clearance` (m; default
+    `robot.clearance`) from every valid object's footprint and `wall_clearance` (default: clearance)
+    from the walls. A negative clearance tolerates that much overlap (a robot in contact after a stall)."""
+    clearance = robot.clearance if clearance is None else clearance
+    wall_clearance = clearance if wall_clearance is None else wall_clearance
+    inside = jnp.all(jnp.abs(robot_corners(pose, robot)) <= 0.5 * scene.room_size - wall_clearance)
     fyaw, fhx, fhy, frho = footprint(scene)
-    gap = footprints_gap(pose[:2], pose[2], hx, hy, 0.0, scene.xy, fyaw, fhx, fhy, frho)
+    gap = footprints_gap(pose[:2], pose[2], 0.5 * robot.length, 0.5 * robot.width, 0.0,
+                         scene.xy, fyaw, fhx, fhy, frho)
     return inside & jnp.all((gap >= clearance) | ~scene.valid)
 
 
 def walls_gap(scene: Scene, pose: jax.Array, robot: RobotConfig = RobotConfig()) -> jax.Array:
     """() the smallest gap (m) between the robot's rectangle at `pose` and the walls (< 0: through one)."""
-    hx, hy = 0.5 * robot.length, 0.5 * robot.width
-    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
-    corners = jnp.array([[hx, hy], [hx, -hy], [-hx, hy], [-hx, -hy]])
-    world = pose[:2] + corners @ jnp.array([[c, s], [-s, c]])
-    return 0.5 * scene.room_size - jnp.max(jnp.abs(world))
+    return 0.5 * scene.room_size - jnp.max(jnp.abs(robot_corners(pose, robot)))
 
 
 def random_pose(key: jax.Array, scene: Scene, robot: RobotConfig = RobotConfig()) -> tuple[jax.Array, jax.Array]:
@@ -283,9 +285,8 @@ def random_pose(key: jax.Array, scene: Scene, robot: RobotConfig = RobotConfig()
     xy = jax.random.uniform(k_xy, (t, 2), minval=-0.5, maxval=0.5) * scene.room_size
     yaw = jax.random.uniform(k_yaw, (t, 1), minval=-math.pi, maxval=math.pi)
     cands = jnp.concatenate([xy, yaw], axis=1)
-    ok = jax.vmap(footprint_clear, in_axes=(None, 0, None))(scene, cands, robot)
-    if robot.wall_margin > 0:
-        ok &= jax.vmap(lambda p: walls_gap(scene, p, robot))(cands) >= robot.clearance + robot.wall_margin
+    walls = robot.clearance + robot.wall_margin
+    ok = jax.vmap(lambda p: footprint_clear(scene, p, robot, wall_clearance=walls))(cands)
     first = jnp.where(jnp.any(ok), jnp.argmax(ok), t - 1)
     return cands[first], ok[first]
 

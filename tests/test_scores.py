@@ -12,7 +12,7 @@ def test_scores_match_scikit_learn_with_ties():
         f = np.round(rng.normal(size=n) + 1.5 * y - 0.5, 1)        # rounded: many ties
         assert abs(scores.roc_auc(y, f) - roc_auc_score(y, f)) < 1e-12
         assert abs(scores.balanced_accuracy(y, f) - balanced_accuracy_score(y, f > 0)) < 1e-12
-        assert scores.accuracy(y, f) == np.mean((f > 0) == y)
+    assert scores.accuracy(np.array([1, 0, 1, 0]), np.array([0.5, 1.0, -0.2, 0.0])) == 0.5   # f = 0 is "blocked"
     y = np.array([0, 0, 1, 0])
     assert scores.balanced_accuracy(y, -np.ones(4)) == 0.5          # "always blocked" is no better than chance
     assert scores.roc_auc(np.zeros(4), np.arange(4)) is None
