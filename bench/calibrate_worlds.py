@@ -5,7 +5,8 @@ clearance x per-kind mass, each point a small dataset (C engine) and its ladder,
 
 --grid replaces the grid: a JSON object of [data] keys to lists of values. Writes OUT/NAME.json (every
 point's audit summary) and OUT/NAME.md (one row per point: traversable
-rate range over the actions, rates by first-touched kind, majority / linear / probe / oracle accuracy
+rate range over the actions, rates by first-touched kind (touched before the success distance where the
+dataset records where: those contacts can decide a label), majority / linear / probe / oracle accuracy
 averaged over the actions, and which of the learnable world's targets hold). Datasets are cached, so a
 rerun only audits.
 """
@@ -25,13 +26,19 @@ def summary(result: dict) -> dict:
     acts = result["actions"]
     rate = [e["traversable_rate"]["train"] for e in acts]
     mean = lambda rung, k="accuracy": sum(e["rungs"][rung][k] for e in acts) / len(acts)
-    kinds = {}
-    for name in ("box", "sphere", "upright cylinder", "lying cylinder"):
-        n = sum(e["per_kind"][name]["episodes"] for e in acts)
-        t = sum(e["per_kind"][name]["episodes"] * (e["per_kind"][name]["rate"] or 0) for e in acts)
-        kinds[name] = t / n if n else None
+    def pooled(name, where=None):  # over the actions: the kind's traversable rate (where: "before", "after")
+        parts = [e["per_kind"][name] if where is None else e["per_kind"][name].get(where) for e in acts]
+        if any(p is None for p in parts):
+            return None
+        n = sum(p["episodes"] for p in parts)
+        return sum(p["episodes"] * (p["rate"] or 0) for p in parts) / n if n else None
+    names = ("box", "sphere", "upright cylinder", "lying cylinder")
+    every = {name: pooled(name) for name in names}
+    before = {name: pooled(name, "before") for name in names}
+    # the targets read the contacts that could decide a label: those before the success distance
+    kinds = before if all(v is not None for v in before.values()) else every
     margin = lambda rung: min(e["rungs"][rung]["accuracy"] - e["rungs"]["majority"]["accuracy"] for e in acts)
-    return {"rate_min": min(rate), "rate_max": max(rate), "kinds": kinds,
+    return {"rate_min": min(rate), "rate_max": max(rate), "kinds": kinds, "kinds_every_touch": every,
             "majority": mean("majority"), "linear": mean("linear"), "probe": mean("probe"), "oracle": mean("oracle"),
             "linear_auc": mean("linear", "auc"), "linear_margin_min": margin("linear"), "probe_margin_min": margin("probe"),
             "targets": {"rates_30_70": 0.3 <= min(rate) and max(rate) <= 0.7,

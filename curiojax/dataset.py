@@ -46,6 +46,8 @@ hist_table                     (P + 1,)     float32: hist_table[k] is the featur
 {s}_contact                    (A, n)       bool the robot touched an object
 {s}_first_kind                 (A, n)       int8 kind code of the first object touched, -1 none (absent
                                             when the labeller does not give it)
+{s}_first_travel               (A, n)       float32 robot travel along the heading (m) at that first
+                                            touch, NaN none (absent when the labeller does not give it)
 {s}_poses                      (n, 3)       float32 x, y (m), yaw (rad)
 {s}_present                    (n, N)       bool objects left in the room at that pose
 {s}_draw_index                 (n,)         int32 draw i of each kept pose (key: see above)
@@ -288,6 +290,8 @@ def _label_row(out) -> dict:
            "displacement": out.displacement.astype(np.float32), "contact": out.contact}
     if hasattr(out, "first_kind"):
         row["first_kind"] = out.first_kind.astype(np.int8)
+    if hasattr(out, "first_travel"):
+        row["first_travel"] = out.first_travel.astype(np.float32)
     return row
 
 
@@ -443,6 +447,8 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
             f"{name}_scene_wall_height": s.wall_height})
         if has_kind:
             arrays[f"{name}_first_kind"] = rows["first_kind"].T
+        if "first_travel" in rows:
+            arrays[f"{name}_first_travel"] = rows["first_travel"].T
     # One split with exact counts and one with float32 values would decode differently; unify.
     if arrays["train_hist"].dtype != arrays["test_hist"].dtype:
         for name in SPLITS:
@@ -471,7 +477,8 @@ class SplitInfo:
 
     poses (n, 3) x, y (m), yaw (rad); present (n, N) bool; displacement (A, n) m; contact (A, n) bool;
     first_kind (A, n) int32 kind code of the first object touched, -1 none (None: not given by the
-    labeller); draw_index (n,); uncertified_rays, inexact_rays (n,); draws: poses drawn up to the last
+    labeller); first_travel (A, n) robot travel (m) at that first touch, NaN none (None: not given);
+    draw_index (n,); uncertified_rays, inexact_rays (n,); draws: poses drawn up to the last
     kept one; flagged_poses (m, 3), flagged_actions (m, A) bool, flagged_index (m,): the rejected draws;
     scene: the room as drawn (`scene.Scene` of numpy arrays).
     """
@@ -481,6 +488,7 @@ class SplitInfo:
     displacement: np.ndarray
     contact: np.ndarray
     first_kind: np.ndarray | None
+    first_travel: np.ndarray | None
     draw_index: np.ndarray
     uncertified_rays: np.ndarray
     inexact_rays: np.ndarray
@@ -536,8 +544,9 @@ def _split(f, s: str) -> SplitInfo:
                   yaw=f[f"{s}_scene_yaw"], valid=f[f"{s}_scene_valid"], room_size=f[f"{s}_scene_room_size"],
                   wall_height=f[f"{s}_scene_wall_height"])
     kind = f[f"{s}_first_kind"].astype(np.int32) if f"{s}_first_kind" in f.files else None
+    travel = f[f"{s}_first_travel"] if f"{s}_first_travel" in f.files else None
     return SplitInfo(poses=f[f"{s}_poses"], present=f[f"{s}_present"], displacement=f[f"{s}_displacement"],
-                     contact=f[f"{s}_contact"], first_kind=kind, draw_index=f[f"{s}_draw_index"],
+                     contact=f[f"{s}_contact"], first_kind=kind, first_travel=travel, draw_index=f[f"{s}_draw_index"],
                      uncertified_rays=f[f"{s}_uncertified_rays"], inexact_rays=f[f"{s}_inexact_rays"],
                      draws=int(f[f"{s}_draws"]), flagged_poses=f[f"{s}_flagged_poses"],
                      flagged_actions=f[f"{s}_flagged_actions"], flagged_index=f[f"{s}_flagged_index"], scene=scene)

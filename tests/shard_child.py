@@ -36,7 +36,7 @@ def main() -> int:
     paths = [D.build_dataset(cfg_data, Path(cache) / name, progress=False, labeller=fake_labeller, devices=d)
              for name, d in (("one", devices[:1]), ("many", devices))]
     with np.load(paths[0]) as f, np.load(paths[1]) as g:
-        dataset_equal = sorted(f.files) == sorted(g.files) and all(np.array_equal(f[k], g[k]) for k in f.files)
+        dataset_equal = sorted(f.files) == sorted(g.files) and all(f[k].tobytes() == g[k].tobytes() for k in f.files)
     print(json.dumps({"devices": len(devices), "grid_equal": bool(grid_equal), "dataset_equal": bool(dataset_equal)}))
     return 0
 

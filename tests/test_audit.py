@@ -52,4 +52,8 @@ def test_full_ladder_of_a_built_dataset(fake_path):  # noqa: F811
         r = e["repeatability"]
         assert r["poses"] == 2 and (r["agreement"] is None or 0 <= r["agreement"] <= 1)
         assert sum(k["episodes"] for k in e["per_kind"].values()) == TINY.train_poses + TINY.test_poses
+        for name, k in e["per_kind"].items():  # where it was touched: before or after the success distance
+            assert name == "none" or k["before"]["episodes"] + k["after"]["episodes"] == k["episodes"]
+    assert np.array_equal(np.isnan(ds.train.first_travel), ds.train.first_kind < 0)
+    assert set(np.unique(ds.train.first_travel[ds.train.first_kind >= 0])) <= {np.float32(0.05), np.float32(0.5)}
     assert "Repeatability" in audit.audit_md(result, "tiny")

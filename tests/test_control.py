@@ -118,8 +118,8 @@ def test_scene_update_writes_back_moved_objects():
     ep = ph.make_episode(scene, POSE, jnp.float32(0.0), CFG.physics)
     assert bool(ep.active[0]) and not bool(ep.active[1]) and int(ep.index[0]) == 0   # box slot; no cylinder slot
     yaw = 0.4
-    out = ph.Outcome(traversable=True, displacement=0.6, lateral=0.0, contact=True, first_kind=0, flagged=False,
-                     object_travel=jnp.array([0.3, 0.0]), robot_pose=jnp.zeros(3),
+    out = ph.Outcome(traversable=True, displacement=0.6, lateral=0.0, contact=True, first_kind=0, first_travel=0.1,
+                     flagged=False, object_travel=jnp.array([0.3, 0.0]), robot_pose=jnp.zeros(3),
                      object_pos=jnp.array([[0.3, 0.1, 0.1], [9.0, 9.0, 9.0]]),
                      object_quat=jnp.array([[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)], [1.0, 0, 0, 0]]),
                      sim_time=2.8)
@@ -147,7 +147,7 @@ def test_objects_left_out_of_an_episode_are_found_and_forced_in():
 
     def outcome(box_xy, robot_pose):
         return ph.Outcome(traversable=True, displacement=0.6, lateral=0.0, contact=True, first_kind=0,
-                          flagged=False, object_travel=jnp.zeros(2), robot_pose=jnp.asarray(robot_pose),
+                          first_travel=0.1, flagged=False, object_travel=jnp.zeros(2), robot_pose=jnp.asarray(robot_pose),
                           object_pos=jnp.array([[*box_xy, 0.1], [9.0, 9.0, 9.0]]),
                           object_quat=jnp.array([[1.0, 0, 0, 0], [1.0, 0, 0, 0]]), sim_time=2.8)
 
@@ -177,7 +177,7 @@ def test_touching_round_objects_and_slot_overflow():
 
     def outcome(xy):
         return ph.Outcome(traversable=True, displacement=0.6, lateral=0.0, contact=True, first_kind=1,
-                          flagged=False, object_travel=jnp.zeros(2), robot_pose=POSE,
+                          first_travel=0.1, flagged=False, object_travel=jnp.zeros(2), robot_pose=POSE,
                           object_pos=jnp.array([[9.0, 9.0, 9.0], [*xy, 0.05]]),
                           object_quat=jnp.array([[1.0, 0, 0, 0], [1.0, 0, 0, 0]]), sim_time=2.8)
 

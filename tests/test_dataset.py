@@ -32,19 +32,22 @@ class FakeOutcome(typing.NamedTuple):
     displacement: jax.Array
     contact: jax.Array
     first_kind: jax.Array
+    first_travel: jax.Array
 
 
 def fake_labeller(scene, pose):
     """Stand-in physics: action 3 is flagged when the robot stands at x > 0.25 m (or in any room over
     2.9 m, so that such a room flags everything); even actions are traversable iff y <= 0 (odd ones iff
-    y > 0); a blocked action 'touches' the nearest object left within 0.6 m."""
+    y > 0); a blocked action 'touches' the nearest object left within 0.6 m, after 0.05 m of travel when
+    it is within 0.3 m, else after 0.5 m."""
     a = jnp.arange(A)
     flagged = (a == 3) & ((pose[0] > 0.25) | (scene.room_size > 2.9))
     trav = ((a % 2 == 0) ^ (pose[1] > 0)) & ~flagged
     d = jnp.where(scene.valid, jnp.linalg.norm(scene.xy - pose[:2], axis=-1), jnp.inf)
     near = jnp.argmin(d)
     kind = jnp.where(trav | (d[near] >= 0.6), -1, scene.kind[near]).astype(jnp.int32)
-    return FakeOutcome(trav, flagged, jnp.where(trav, 0.6, 0.1), kind >= 0, kind)
+    travel = jnp.where(kind < 0, jnp.nan, jnp.where(d[near] < 0.3, 0.05, 0.5))
+    return FakeOutcome(trav, flagged, jnp.where(trav, 0.6, 0.1), kind >= 0, kind, travel)
 
 
 def fake_rule(poses):
@@ -88,6 +91,7 @@ def test_file_format_and_resampling(fake_path):
     assert f["train_hist"][..., :18].sum(-1).max() <= 144 and f["train_hist"][..., 18:].sum(-1).max() <= 144
     assert f["train_hist"][..., :18].sum(-1).max() >= 100  # most pixels of some grid have a normal
     assert f["train_y"].dtype == np.uint8 and f["train_first_kind"].dtype == np.int8
+    assert f["train_first_travel"].dtype == np.float32
     assert ds.X_train.shape == (6, n_features()) == (6, 35100) and ds.X_test.shape == (4, 35100)
     assert ds.X_train.dtype == np.float32 and ds.y_train.dtype == np.int32 and ds.y_test.shape == (A, 4)
     # Labels are the labeller's, pose by pose; the robot stands in the room with objects cleared under it.
@@ -159,8 +163,8 @@ def test_cache_is_reused_and_builds_are_deterministic(fake_path, tmp_path, monke
     again = D.build_dataset(TINY, tmp_path, progress=False, labeller=fake_labeller)
     a, b = np.load(fake_path, allow_pickle=False), np.load(again, allow_pickle=False)
     assert sorted(a.files) == sorted(b.files)
-    for k in a.files:
-        assert np.array_equal(a[k], b[k]), k
+    for k in a.files:  # byte for byte (NaN included)
+        assert a[k].dtype == b[k].dtype and a[k].tobytes() == b[k].tobytes(), k
     other = D.build_dataset(dataclasses.replace(TINY, seed=1), fake_path.parent, progress=False,
                             labeller=fake_labeller)
     assert other != fake_path and other.exists()

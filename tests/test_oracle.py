@@ -140,3 +140,28 @@ def test_agreement_with_c_on_random_rooms():
     print(f"oracle vs C: agreement {agree:.3f} on {int(ok.sum())} episodes; traversable {oracle[ok].mean():.3f} "
           f"(oracle) vs {ref.traversable[ok].mean():.3f} (C); by C's first kind touched {by_kind}")
     assert agree >= 0.75, agree
+
+
+def test_first_contact_closing_rate():
+    """The closing rate of the first contact: about 1 for a box met by the front face (the gradient at the
+    first 2 cm sample tilts it by up to 15°), cos 44° for an upright cylinder met by the front corner (centre
+    7 cm beyond the robot's side, radius 10 cm), NaN untouched."""
+    hy = 0.5 * CFG.robot.width
+    corner = room((sc.CYLINDER, [.2, .2, .3], (FRONT + 0.2, hy + 0.07), 0.0))
+    i = CFG.angles_deg.index(0)
+    c = [float(oracle_outcomes(s, POSE[None], np.ones((1, 2), bool), CFG).closing[i, 0])
+         for s in (CASES[1][1], corner, CASES[0][1])]
+    assert c[0] > 0.95 and abs(c[1] - math.sqrt(0.1 ** 2 - 0.07 ** 2) / 0.1) < 0.08 and math.isnan(c[2])
+
+
+def test_contact_split_counts():
+    """audit's split of the C labels by the oracle's contact angle, on hand-made arrays (1 action, 5 episodes):
+    only episodes where C and the oracle name the same kind count."""
+    from curiojax.audit.ladder import contact_split
+    kind_c = np.array([[sc.BOX, sc.BOX, sc.BOX, sc.BOX, -1]])
+    kind_o = np.array([[sc.BOX, sc.BOX, sc.BOX, sc.SPHERE, -1]])
+    closing = np.array([[1.0, 0.9, 0.2, 1.0, np.nan]], np.float32)   # 0°, 26°, 78°, -, none
+    y = np.array([[0, 1, 1, 1, 1]])
+    box = contact_split(kind_c, kind_o, closing, y)[0]["box"]
+    assert box["0-30"] == {"episodes": 2, "rate": 0.5} and box["60-90"] == {"episodes": 1, "rate": 1.0}
+    assert box["30-60"] == {"episodes": 0, "rate": None}

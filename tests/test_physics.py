@@ -41,10 +41,10 @@ CASES = [
     ("box 0.38 gap 0.05", one_object(sc.BOX, [.38, .38, .20], 0.05), 0, False),
     ("upright cyl 0.10x0.40 gap 0.05", one_object(sc.CYLINDER, [.10, .10, .40], 0.05), 0, False),
     ("upright cyl 0.30x0.20 gap 0.20", one_object(sc.CYLINDER, [.30, .30, .20], 0.20), 0, False),
-    ("lying cyl 0.2x0.35 along", one_object(sc.LYING_CYLINDER, [.2, .2, .35], 0.05, 0.0), 0, False),
-    ("lying cyl 0.2x0.35 30deg", one_object(sc.LYING_CYLINDER, [.2, .2, .35], 0.05, math.radians(30)), 0, False),
-    ("lying cyl 0.2x0.35 across", one_object(sc.LYING_CYLINDER, [.2, .2, .35], 0.05, math.pi / 2), 0, True),
-    ("lying cyl 0.3x0.25 across", one_object(sc.LYING_CYLINDER, [.3, .3, .25], 0.15, math.pi / 2), 0, True),
+    ("lying cyl 0.2x0.35 along gap 0.05", one_object(sc.LYING_CYLINDER, [.2, .2, .35], 0.05, 0.0), 0, False),
+    ("lying cyl 0.2x0.35 30deg gap 0.05", one_object(sc.LYING_CYLINDER, [.2, .2, .35], 0.05, math.radians(30)), 0, False),
+    ("lying cyl 0.2x0.35 across gap 0.05", one_object(sc.LYING_CYLINDER, [.2, .2, .35], 0.05, math.pi / 2), 0, True),
+    ("lying cyl 0.3x0.25 across gap 0.15", one_object(sc.LYING_CYLINDER, [.3, .3, .25], 0.15, math.pi / 2), 0, True),
     # turning first: the object ahead of the +40 deg heading blocks it, the free -40 deg heading is clear
     ("box on the +40 deg path", one_object(sc.BOX, [.3, .3, .3], 0.10, 0.0, 0.40), 40, False),
     ("free -40 deg path", one_object(sc.BOX, [.3, .3, .3], 0.10, 0.0, 0.40), -40, True),
@@ -82,6 +82,12 @@ def test_canonical_affordances(mjx_outcomes):
     assert np.all(out.contact[pushed]) and np.all(out.object_travel[pushed].max(-1) > 0.1)  # pushed away, not missed
     held = [i for i, c in enumerate(CASES) if c[0].startswith(("box", "upright"))]
     assert np.all(out.object_travel[held].max(-1) < 0.05)  # what blocks stays put (a 30 deg cylinder may slide off)
+    for i, (name, _, angle, _) in enumerate(CASES):  # straight ahead, the first touch comes after the gap
+        if angle == 0:
+            gap = float(name.split("gap ")[1])
+            assert abs(out.first_travel[i] - gap) < 0.02, (name, out.first_travel[i])
+    free = [i for i, c in enumerate(CASES) if c[0].startswith("free")]
+    assert np.all(np.isnan(out.first_travel[free])) and np.all(out.first_kind[free] == -1)
 
 
 def test_wall_blocks_and_overlap_is_flagged(mjx_outcomes):
@@ -106,6 +112,10 @@ def test_mjx_matches_c_mj_step(mjx_outcomes):
         assert bool(ref.flagged) == bool(out.flagged[i]), name
         if not out.flagged[i]:
             assert abs(float(ref.displacement) - float(out.displacement[i])) < 0.05, name
+            assert int(ref.first_kind) == int(out.first_kind[i]), name
+            assert np.isnan(ref.first_travel) == np.isnan(out.first_travel[i]), name
+            if not np.isnan(ref.first_travel):
+                assert abs(float(ref.first_travel) - float(out.first_travel[i])) < 0.01, name
 
 
 def test_per_kind_masses_reach_both_engines():

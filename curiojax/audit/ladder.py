@@ -1,12 +1,17 @@
 """The learnability ladder of a dataset: how much of each action's label can be read, rung by rung.
 
 `run_audit(ds, learn, physics, AuditConfig(), key) -> dict` (JSON-ready), per action:
-- the labels: traversable rate (train, test) and per kind of the first object touched;
+- the labels: traversable rate (train, test) and per kind of the first object touched, also split by
+  where the robot touched it: before it had made the success distance (success_fraction * expected, the
+  contacts that can decide the label) or after (the action had already succeeded);
 - **majority**: always answering the training pool's commoner label (the floor);
 - **linear**: the batch linear SVM ceiling on all training candidates (`sweep.batch_ceiling`: the
   grid's ReliefF -> scale -> Gram -> solve stages with `learn`'s n_select, neighbours, C and scaling);
 - **probe**: the optax MLP on all features (`audit.probe`): the best a flexible model reads from a scan;
 - **oracle**: the room's true geometry (`audit.oracle`): the best any perception could do;
+- the contact angle: per kind of the first object touched, the C labels split by the oracle's angle of
+  that first contact off head-on (< 30°, 30-60°, > 60°; where C and the oracle name the same kind): a
+  blocking object grazed lets the robot slide past, one met head-on stops it;
 - **repeatability**: C mj_step labels of test poses against the same poses moved by `shift` m and
   turned by `turn_deg` (random signs): how sharp the labels themselves are.
 Each rung is scored on the test room by accuracy, balanced accuracy and ROC AUC (`curiojax.scores`);
@@ -48,9 +53,41 @@ def _rate(y) -> float:
     return float(np.mean(y)) if np.size(y) else float("nan")
 
 
+def _kind_rates(y, is_kind, travel, goal) -> dict:
+    """{"episodes", "rate"} of y (n,) where is_kind (n,), and with travel (n,) (m at the first touch) the
+    same for "before" (travel < goal, m) and "after"."""
+    rate = lambda m: {"episodes": int(m.sum()), "rate": _rate(y[m]) if m.any() else None}
+    out = rate(is_kind)
+    if travel is not None:
+        out["before"], out["after"] = rate(is_kind & (travel < goal)), rate(is_kind & (travel >= goal))
+    return out
+
+
 def majority(y_train: np.ndarray, n_test: int) -> np.ndarray:
     """(n_test,) decision values of always answering the commoner label of y_train (n,)."""
     return np.full(n_test, 1.0 if np.mean(y_train) >= 0.5 else -1.0)
+
+
+CONTACT_BINS = ((0.0, 30.0), (30.0, 60.0), (60.0, 90.0))  # (deg) the first contact's angle off head-on
+
+
+def contact_split(kind_c, kind_o, closing, y) -> list[dict]:
+    """Per action, {kind name: {"0-30" / "30-60" / "60-90": {"episodes", "rate"}}}: the traversable rate of
+    y (A, n) where the C first kind kind_c (A, n; -1 to leave an episode out) equals the oracle's kind_o
+    and the oracle's first contact (closing rate, (A, n), NaN: none in the drive) is that many degrees off
+    head-on."""
+    angle = np.degrees(np.arccos(np.clip(np.nan_to_num(closing, nan=-1.0), -1.0, 1.0)))   # NaN -> 180
+    out = []
+    for a in range(len(y)):
+        per = {}
+        for c, name in enumerate(KIND_NAMES):
+            same = (kind_c[a] == c) & (kind_o[a] == c)
+            per[name] = {}
+            for lo, hi in CONTACT_BINS:
+                m = same & (angle[a] >= lo) & ((angle[a] < hi) if hi < 90 else (angle[a] <= hi))
+                per[name][f"{lo:g}-{hi:g}"] = {"episodes": int(m.sum()), "rate": _rate(y[a][m]) if m.any() else None}
+        out.append(per)
+    return out
 
 
 def repeatability(ds, physics: ph.PhysicsConfig, n: int, shift: float, turn_deg: float, rng: jax.Array) -> dict:
@@ -96,11 +133,21 @@ def run_audit(ds, learn, physics: ph.PhysicsConfig | None, config: AuditConfig =
     d = ds.X_train.shape[1]
     ceiling = sweep.batch_ceiling(data, actions, min(learn.n_select, d), learn.neighbours, learn.svm(), learn.scaling)
     probe = fit_probe(ds.X_train, ds.y_train, ds.X_test, config.probe, k_probe)
-    oracle = None
+    phys = physics or ph.PhysicsConfig()
+    goal = phys.success_fraction * phys.expected
+    oracle = contact = None
     if config.oracle and ds.test is not None:
-        from curiojax.audit.oracle import oracle_labels
-        oracle = np.asarray(oracle_labels(ds.test.scene, ds.test.poses, ds.test.present,
-                                          physics or ph.PhysicsConfig()))
+        from curiojax.audit.oracle import oracle_outcomes
+        splits = [(s, y) for s, y in ((ds.train, ds.y_train), (ds.test, ds.y_test)) if s is not None]
+        outs = [oracle_outcomes(s.scene, s.poses, s.present, phys) for s, _ in splits]
+        oracle = outs[-1].traversable
+        if all(s.first_kind is not None for s, _ in splits):
+            joined = lambda arrays: np.concatenate(arrays, 1)
+            kind_c = joined([s.first_kind for s, _ in splits])
+            if all(s.first_travel is not None for s, _ in splits):  # the contacts that could decide the label
+                kind_c = np.where(joined([s.first_travel for s, _ in splits]) < goal, kind_c, -1)
+            contact = contact_split(kind_c, joined([o.first_kind for o in outs]), joined([o.closing for o in outs]),
+                                    joined([y for _, y in splits]))
     repeat = None
     if physics is not None and ds.test is not None and config.repeat_poses > 0:
         repeat = repeatability(ds, physics, config.repeat_poses, config.shift, config.turn_deg, k_repeat)
@@ -118,14 +165,17 @@ def run_audit(ds, learn, physics: ph.PhysicsConfig | None, config: AuditConfig =
         if ds.train is not None and ds.train.first_kind is not None:
             kind = np.concatenate([ds.train.first_kind[a], ds.test.first_kind[a]])
             y_all = np.concatenate([y, y_test])
-            entry["per_kind"] = {name: {"episodes": int((kind == c).sum()),
-                                        "rate": _rate(y_all[kind == c]) if (kind == c).any() else None}
+            travel = None if ds.train.first_travel is None or ds.test.first_travel is None else \
+                np.concatenate([ds.train.first_travel[a], ds.test.first_travel[a]])
+            entry["per_kind"] = {name: _kind_rates(y_all, kind == c, None if c < 0 else travel, goal)
                                  for c, name in list(enumerate(KIND_NAMES)) + [(-1, "none")]}
+        if contact is not None:
+            entry["per_kind_contact"] = contact[a]
         if repeat is not None:
             entry["repeatability"] = {"agreement": repeat["agreement"][a],
                                       "stored_agreement": repeat["stored_agreement"][a], "poses": repeat["poses"]}
         out.append(entry)
-    return {"actions": out, "pool": int(ds.X_train.shape[0]), "test": int(ds.X_test.shape[0]), "features": d,
+    return {"actions": out, "success_distance_m": goal, "pool": int(ds.X_train.shape[0]), "test": int(ds.X_test.shape[0]), "features": d,
             "linear": {"n_select": min(learn.n_select, d), "neighbours": learn.neighbours, "C": learn.C,
                        "scaling": learn.scaling, "converged": ceiling["converged"].tolist()},
             "probe": dataclasses.asdict(config.probe),
@@ -152,8 +202,21 @@ def audit_md(result: dict, title: str) -> str:
         md += [f"| {r} | {fmt(s['accuracy'])} | {fmt(s['balanced_accuracy'])} | {fmt(s['auc'])} |"
                for r, s in e["rungs"].items()]
         if "per_kind" in e:
-            md.append("\n| first touched | episodes | traversable (%) |\n|---|---|---|")
-            md += [f"| {k} | {v['episodes']} | {fmt(v['rate'])} |" for k, v in e["per_kind"].items()]
+            split = any("before" in v for v in e["per_kind"].values())
+            goal = result["success_distance_m"]
+            head = f" before {goal:.2f} m: episodes | traversable (%) | after: episodes | traversable (%) |" if split else ""
+            md.append("\n| first touched | episodes | traversable (%) |" + head + "\n|---|---|---|"
+                      + ("---|---|---|---|" if split else ""))
+            for k, v in e["per_kind"].items():
+                more = "".join(f" {v[w]['episodes']} | {fmt(v[w]['rate'])} |" for w in ("before", "after")) \
+                    if "before" in v else (" | | | |" if split else "")
+                md.append(f"| {k} | {v['episodes']} | {fmt(v['rate'])} |" + more)
+        if "per_kind_contact" in e:
+            bins = [f"{lo:g}-{hi:g}" for lo, hi in CONTACT_BINS]
+            md.append(f"\n| first touched before {result['success_distance_m']:.2f} m, by the contact's angle off head-on | " + " | ".join(f"{b}°" for b in bins)
+                      + " |\n|---|" + "---|" * len(bins))
+            md += [f"| {k} | " + " | ".join(f"{fmt(v[b]['rate'])} ({v[b]['episodes']})" for b in bins) + " |"
+                   for k, v in e["per_kind_contact"].items()]
         if "repeatability" in e:
             r = e["repeatability"]
             md.append(f"\nRepeatability: {fmt(r['agreement'])}% of {r['poses']} test poses keep their C label "

@@ -48,11 +48,14 @@ _WALL_AXES = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]], np.flo
 @dataclasses.dataclass(frozen=True)
 class OracleOutcome:
     """(A, n) arrays: traversable bool; first_kind int, the kind of the first object touched, turn before
-    drive (-1: none); reason int, the first rule that blocked (FREE, TURN, WALL, BLOCKER, PUSH)."""
+    drive (-1: none); reason int, the first rule that blocked (FREE, TURN, WALL, BLOCKER, PUSH); closing
+    float, the closing rate c = n . d of that first contact when it is in the drive (1: head-on, 0: a graze;
+    NaN: first touched in the turn, or nothing touched)."""
 
     traversable: np.ndarray
     first_kind: np.ndarray
     reason: np.ndarray
+    closing: np.ndarray
 
 
 def _first_index(hit: jax.Array, axis: int = 0) -> jax.Array:
@@ -84,7 +87,7 @@ def _segment_gap(p, a, u, length):
 def _make_one(config: PhysicsConfig, roll_deg, slide, jam_deg, turn_stall, turn_step_deg, drive_step, max_pushed,
               n_cand):
     """The rules for one (pose, action): (room, mask (N,), pose (3,), angle ()) -> (ok, first kind, reason,
-    need). Only the n_cand objects nearest the robot's path, and those nearest each push, are tested; need
+    first closing rate, need). Only the n_cand objects nearest the robot's path, and those nearest each push, are tested; need
     is how many were in reach (more than n_cand: rerun with more)."""
     hx, hy = 0.5 * config.robot.length, 0.5 * config.robot.width
     dist = config.success_fraction * config.expected
@@ -187,9 +190,11 @@ def _make_one(config: PhysicsConfig, roll_deg, slide, jam_deg, turn_stall, turn_
         reason = jnp.select([turn_bad, wall_bad, block_bad, push_bad], [TURN, WALL, BLOCKER, PUSH], FREE)
         ti = _first_index(turn_touch)  # the first object touched: in the turn (by sample), else in the drive
         first_turn, first_drive = jnp.argmin(ti), jnp.argmin(touch_i)
-        first = jnp.where(ti[first_turn] < n_turn, kind[first_turn],
-                          jnp.where(touched[first_drive], kind[first_drive], -1))
-        return reason == FREE, first.astype(jnp.int32), reason.astype(jnp.int32), need.astype(jnp.int32)
+        in_turn = ti[first_turn] < n_turn
+        first = jnp.where(in_turn, kind[first_turn], jnp.where(touched[first_drive], kind[first_drive], -1))
+        first_c = jnp.where(~in_turn & touched[first_drive], closing[first_drive], jnp.nan)
+        return (reason == FREE, first.astype(jnp.int32), reason.astype(jnp.int32), first_c.astype(jnp.float32),
+                need.astype(jnp.int32))
 
     return one
 
@@ -229,7 +234,8 @@ def oracle_outcomes(scene: Scene, poses, present, config: PhysicsConfig = Physic
     n = len(poses)
     if n == 0:
         empty = np.zeros((len(config.angles_deg), 0), np.int32)
-        return OracleOutcome(traversable=empty.astype(bool), first_kind=empty, reason=empty)
+        return OracleOutcome(traversable=empty.astype(bool), first_kind=empty, reason=empty,
+                             closing=empty.astype(np.float32))
     chunk = max(1, min(chunk, n))
     outs = []
     for start in range(0, n, chunk):
@@ -241,13 +247,13 @@ def oracle_outcomes(scene: Scene, poses, present, config: PhysicsConfig = Physic
         while True:  # exact: more candidates while some path had more objects in reach than were tested
             res = [np.asarray(x)[:, :chunk - pad] for x in _compiled(*key, n_cand)(room, jnp.asarray(m),
                                                                                  jnp.asarray(p), angles)]
-            need = int(res[3].max(initial=0))
+            need = int(res[4].max(initial=0))
             if need <= n_cand or n_cand >= n_slots:
                 break
             n_cand = min(n_slots, 1 << (need - 1).bit_length())
-        outs.append(res[:3])
-    ok, first, reason = (np.concatenate(x, axis=1) for x in zip(*outs))
-    return OracleOutcome(traversable=ok, first_kind=first, reason=reason)
+        outs.append(res[:4])
+    ok, first, reason, closing = (np.concatenate(x, axis=1) for x in zip(*outs))
+    return OracleOutcome(traversable=ok, first_kind=first, reason=reason, closing=closing)
 
 
 def oracle_labels(scene: Scene, poses, present, config: PhysicsConfig = PhysicsConfig(), **kw) -> np.ndarray:

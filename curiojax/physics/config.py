@@ -192,6 +192,8 @@ class Outcome:
 
     traversable: bool. displacement: robot travel along the heading (m). lateral: across it (m).
     contact: the robot touched an object. first_kind: kind code of the first object it touched (-1: none).
+    first_travel: the robot's displacement along the heading (m) when it first touched one (NaN: none;
+    an object first touched beyond success_fraction * expected cannot have decided the label).
     flagged: implausible state, no label. object_travel: (K,) how far each object's centre moved on the
     floor (m). robot_pose: (3,) final (x, y, yaw) in the world (m, rad). object_pos: (K, 3) final centres
     (m); object_quat: (K, 4) final orientations. sim_time: simulated seconds.
@@ -202,6 +204,7 @@ class Outcome:
     lateral: jax.Array
     contact: jax.Array
     first_kind: jax.Array
+    first_travel: jax.Array
     flagged: jax.Array
     object_travel: jax.Array
     robot_pose: jax.Array

@@ -59,9 +59,12 @@ def reference_outcome(ep: Episode, config: PhysicsConfig = PhysicsConfig()) -> O
     xy0 = np.where(e.active[:, None], e.pos[:, :2], 0.0)
     travel = np.where(e.active, np.linalg.norm(d.xpos[obj_b, :2] - xy0, axis=-1), 0.0)
     free = d.qpos[3:].reshape(k, 7)
+    first_step = int(touch_step.min())
+    first_travel = qpos_t[first_step, 0] if first_step < n_steps else np.nan
     return Outcome(traversable=np.bool_(not bad and disp >= config.success_fraction * config.expected),
                    displacement=np.float64(disp), lateral=np.float64(lat), contact=np.bool_((touch_step < n_steps).any()),
-                   first_kind=np.int32(_first_kind(e, touch_step, n_steps, np)), flagged=np.bool_(bad),
+                   first_kind=np.int32(_first_kind(e, touch_step, n_steps, np)),
+                   first_travel=np.float64(first_travel), flagged=np.bool_(bad),
                    object_travel=travel, robot_pose=_final_pose(e, d.qpos, np), object_pos=free[:, :3].copy(),
                    object_quat=free[:, 3:].copy(), sim_time=np.float64(n_steps * config.timestep))
 

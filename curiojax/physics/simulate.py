@@ -248,28 +248,30 @@ def make_simulator(config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0
         xy0 = jnp.where(ep.active[:, None], ep.pos[:, :2], 0.0)
 
         def body(carry, step):
-            d, touch_step, bad = carry
+            d, touch_step, first_travel, bad = carry
             d = d.replace(ctrl=controls(ep, step * config.timestep, config))
             d = mjx.step(mx, d)
             geom, dist, overflow = backend.contacts(d)
             robot_hit = jnp.any(geom == at.robot_g, -1) & (dist < 1e-3)                       # (ncon,)
             hit = jnp.any(robot_hit[:, None] & jnp.any(geom[:, :, None] == obj_g, 1), 0)      # (K,)
+            first_travel = jnp.where(jnp.any(hit) & jnp.all(touch_step == n_steps), d.qpos[0], first_travel)
             touch_step = jnp.where(hit & (touch_step == n_steps), step, touch_step)
             obj = d.xpos[obj_b]
             bad = bad | ~jnp.all(jnp.isfinite(d.qpos)) | ~jnp.all(jnp.isfinite(d.qvel)) | _too_fast(d.qvel, config)
             bad = bad | (jnp.min(dist) < -config.max_penetration) | overflow
             bad = bad | jnp.any(ep.active & ((obj[:, 2] > z0 + config.max_rise) | (obj[:, 2] < 0.0)))
             path = Trace(robot_xy=d.xpos[robot_b, :2], object_xy=obj[:, :2]) if trace_every else None
-            return (d, touch_step, bad), path
+            return (d, touch_step, first_travel, bad), path
 
-        init = (d, jnp.full(k, n_steps, jnp.int32), jnp.bool_(False))
-        (d, touch_step, bad), trace = jax.lax.scan(body, init, jnp.arange(n_steps))
+        init = (d, jnp.full(k, n_steps, jnp.int32), jnp.full((), jnp.nan, d.qpos.dtype), jnp.bool_(False))
+        (d, touch_step, first_travel, bad), trace = jax.lax.scan(body, init, jnp.arange(n_steps))
         disp, lat = d.qpos[0], d.qpos[1]
         travel = jnp.where(ep.active, jnp.linalg.norm(d.xpos[obj_b, :2] - xy0, axis=-1), 0.0)
         free = d.qpos[3:].reshape(k, 7)
         out = Outcome(traversable=~bad & (disp >= config.success_fraction * config.expected),
                       displacement=disp, lateral=lat, contact=jnp.any(touch_step < n_steps),
-                      first_kind=_first_kind(ep, touch_step, n_steps), flagged=bad, object_travel=travel,
+                      first_kind=_first_kind(ep, touch_step, n_steps), first_travel=first_travel, flagged=bad,
+                      object_travel=travel,
                       robot_pose=_final_pose(ep, d.qpos), object_pos=free[:, :3], object_quat=free[:, 3:],
                       sim_time=jnp.float32(n_steps * config.timestep))
         if trace_every:
