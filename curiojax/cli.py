@@ -98,6 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cache", default="results/cache", help="dataset cache folder")
     p.add_argument("--objects", type=int, default=100, help="object slots of each random room")
     p.add_argument("--room-size", type=float, default=3.0, help="side of each random room (m)")
+    p.add_argument("--world", help="a sweep file whose [data] sets the rooms (objects or density, room_size), the "
+                                   "start poses (wall_margin, turn_clearance) and the physics (masses); it "
+                                   "replaces --objects and --room-size, and sizes the small training dataset")
     p.add_argument("--compare", action="store_true", help="curious, no-curiosity-400, always-forward and oracle "
                    "controllers over --rooms rooms: compare.md, compare.json, compare.png")
     p.add_argument("--rooms", type=int, default=4, help="with --compare: random rooms (default 4)")
@@ -126,6 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("report", help="figures and report.md of a results folder")
     p.add_argument("dir", help="results folder written by `curiojax sweep` or `curiojax run`")
+    p.add_argument("--metric", default="accuracy", choices=("accuracy", "balanced_accuracy", "auc"),
+                   help="the score of the figures and median tables (the findings test every one)")
     p.set_defaults(func=_command("sweep", "make_report"))
     return parser
 

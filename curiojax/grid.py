@@ -35,7 +35,7 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 
 from curiojax.errors import check
-from curiojax import learner, relief, shard
+from curiojax import learner, relief, scores, shard
 
 
 @jax.tree_util.register_dataclass
@@ -153,7 +153,9 @@ class GridResult:
     """Axes: A actions, O orderings, S cells (as in GridConfig.cells), Q scored counts (score_at), U distinct
     n_bootstrap (GridConfig.bootstrap_sizes), m selected features.
 
-    accuracy: (A, O, S, Q) float32 test accuracy (fraction) of the model at each checkpoint.
+    accuracy: (A, O, S, Q) float32 test accuracy (fraction) of the model at each checkpoint;
+    balanced_accuracy, auc: the same models' balanced accuracy and ROC AUC (`curiojax.scores`; auc NaN
+    when the test labels have one class).
     reached: (A, O, S, Q) bool the checkpoint's interaction happened; else the final model was scored.
     consumed: (A, O, S, Q) int32 candidates used (bootstrap included) when the checkpoint was reached.
     interactions, candidates: (A, O, S) int32 totals at the end of the stream.
@@ -161,6 +163,8 @@ class GridResult:
     """
 
     accuracy: jax.Array
+    balanced_accuracy: jax.Array
+    auc: jax.Array
     reached: jax.Array
     consumed: jax.Array
     interactions: jax.Array
@@ -277,6 +281,12 @@ def accuracy(Zp: jax.Array, Zt: jax.Array, y: jax.Array, y_test: jax.Array, alph
     return jnp.mean((decision(Zp, Zt, y, alphas) > 0) == (y_test[None] == 1), axis=1)
 
 
+def score_models(Zp: jax.Array, Zt: jax.Array, y: jax.Array, y_test: jax.Array, alphas: jax.Array) -> jax.Array:
+    """(R, 3) accuracy, balanced accuracy and ROC AUC on Zt (labels y_test (n_test,)) of the models of
+    `decision` (`scores.batched`)."""
+    return jnp.stack(scores.batched(y_test, decision(Zp, Zt, y, alphas)), -1)
+
+
 @functools.partial(jax.jit, static_argnames=("cfg", "mesh"))
 def _run_grid(data: LearnData, cfg: GridConfig, key: jax.Array, mesh=None) -> GridResult:
     """Every ordering; with a mesh, the orderings split into equal shares (padded) over its devices."""
@@ -367,12 +377,13 @@ def _one_ordering(data: LearnData, XT_test: jax.Array, cfg: GridConfig, key: jax
             continue
 
         snaps = res.snapshots[:, jnp.asarray(ci)].reshape(n_actions, len(ci) * n_q, n)
-        a_u = jax.lax.map(lambda args: accuracy(*args), (Zp[:, u], Zt[:, u], y_pool, data.y_test, snaps)).reshape(n_actions, len(ci), n_q)
+        a_u = jax.lax.map(lambda args: score_models(*args), (Zp[:, u], Zt[:, u], y_pool, data.y_test, snaps)
+                          ).reshape(n_actions, len(ci), n_q, 3)
         for j, c in enumerate(ci):
             acc[c] = a_u[:, j]
-    acc = jnp.stack(acc, axis=1)                                            # (A, runs, Q)
+    acc = jnp.stack(acc, axis=1)                                            # (A, runs, Q, 3)
     per_setting = jnp.asarray(run_of)
-    out = (acc, res.reached, res.consumed, res.interactions, res.candidates)
+    out = (acc[..., 0], acc[..., 1], acc[..., 2], res.reached, res.consumed, res.interactions, res.candidates)
     return GridResult(*(x[:, per_setting] for x in out), jnp.swapaxes(top, 0, 1))
 
 

@@ -203,7 +203,7 @@ def compare_figure(result: dict):
 
 # ----------------------------------------------------------------------------------------------
 # Sweep reports. `table` is a `report.Table`: cells, actions, at (checkpoints or interactions) and
-# acc (C, A, O, Q) accuracies.
+# acc (C, A, O, Q) scores of the metric metric_name.
 
 def _panels(n_actions: int):
     n = n_actions + 1 if n_actions > 1 else 1
@@ -243,7 +243,7 @@ def box_figure(table, title: str, groups: list[tuple[str, tuple]], xlabel: str):
         ax.set_title(name, fontsize=9)
         ax.set_xlabel(xlabel, fontsize=8)
         ax.grid(axis="y", alpha=0.3)
-    axes[0].set_ylabel("test accuracy")
+    axes[0].set_ylabel(f"test {table.metric_name}")
     handles = [Rectangle((0, 0), 1, 1, color=colours[j]) for j in range(q)]
     fig.legend(handles, [f"{c}th interaction" for c in table.at], loc="upper right", fontsize=8)
     fig.suptitle(title)
@@ -265,7 +265,7 @@ def curve_figure(table, labels: list[str]):
         ax.set_title(name, fontsize=9)
         ax.set_xlabel("interactions", fontsize=8)
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("test accuracy")
+    axes[0].set_ylabel(f"test {table.metric_name}")
     h, lab = axes[0].get_legend_handles_labels()
     fig.legend(h, lab, loc="center right", fontsize=7)
     fig.suptitle("Learning curves: median and interquartile range over the orderings")

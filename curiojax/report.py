@@ -25,23 +25,30 @@ import numpy as np
 
 from curiojax.errors import ConfigError
 from curiojax.grid import Cell
-from curiojax import plots
+from curiojax import findings, plots
 from curiojax.io import save_figure, write_text_atomic
 
+METRICS = ("accuracy", "balanced_accuracy", "auc")   # the score columns of results.csv (`curiojax.sweep`)
+METRIC_NAMES = {"accuracy": "accuracy", "balanced_accuracy": "balanced accuracy", "auc": "ROC AUC"}
 FIG5_TAU = 0.5       # the paper's Fig. 5 varies n_bootstrap at this tau
 FIG6_NB = 50         # and Fig. 6 varies tau at this n_bootstrap
 
 
 class Table:
     """A long table pivoted to arrays. cells: sorted `grid.Cell`s; actions, orderings, at:
-    the sorted values of those columns ('at' = checkpoint or interactions). acc: (C, A, O, Q) accuracy;
-    used: (C, A, O, Q) candidates used (NaN where the file has no such column); reached: (C, A, O, Q)."""
+    the sorted values of those columns ('at' = checkpoint or interactions). scores: {metric: (C, A, O, Q)}
+    of the METRICS the file has (NaN where undefined); acc: scores[metric], the one figures and tables
+    show; used: (C, A, O, Q) candidates used (NaN where the file has no such column); reached: (C, A, O, Q)."""
 
-    def __init__(self, path: Path, at: str):
+    def __init__(self, path: Path, at: str, metric: str = "accuracy"):
         with open(path, newline="") as f:
             rows = list(csv.DictReader(f))
         if not rows:
             raise ConfigError(f"{path} has no rows")
+        present = [m for m in METRICS if m in rows[0]]
+        if metric not in present:
+            raise ConfigError(f"{path} has no column {metric} (it has {', '.join(present)}; a results folder "
+                              "of an older version: rerun the sweep)")
         key = lambda r: Cell(r["rule"], int(r["n_bootstrap"]), float(r["tau"]))
         self.cells: list[Cell] = sorted({key(r) for r in rows}, key=_cell_order)
         self.actions = sorted({int(r["action"]) for r in rows})
@@ -52,13 +59,16 @@ class Table:
         oi = {o: i for i, o in enumerate(self.orderings)}
         qi = {q: i for i, q in enumerate(self.at)}
         shape = (len(self.cells), len(self.actions), len(self.orderings), len(self.at))
-        self.acc, self.used, self.reached = np.full(shape, np.nan), np.full(shape, np.nan), np.zeros(shape, bool)
+        self.scores = {m: np.full(shape, np.nan) for m in present}
+        self.used, self.reached = np.full(shape, np.nan), np.zeros(shape, bool)
         for r in rows:
             i = (ci[key(r)], ai[int(r["action"])], oi[int(r["ordering"])], qi[int(r[at])])
-            self.acc[i] = float(r["accuracy"])
+            for m in present:
+                self.scores[m][i] = float(r[m]) if r[m] != "" else np.nan
             self.reached[i] = r["reached"] == "1"
             if "candidates_used" in r:
                 self.used[i] = float(r["candidates_used"])
+        self.metric, self.metric_name, self.acc = metric, METRIC_NAMES[metric], self.scores[metric]
 
     def pooled(self) -> np.ndarray:
         """(C, O, Q): each ordering's accuracy averaged over the actions."""
@@ -107,8 +117,10 @@ def _md_table(header: list[str], rows: list[list]) -> str:
 
 
 def _miq(v: np.ndarray) -> str:
-    """'median [q1, q3]' of accuracies, in percent."""
-    q1, med, q3 = np.percentile(v, [25, 50, 75]) * 100
+    """'median [q1, q3]' of scores, in percent (NaN left out; '–' when none is defined)."""
+    if not np.isfinite(v).any():
+        return "–"
+    q1, med, q3 = np.nanpercentile(v, [25, 50, 75]) * 100
     return f"{med:.1f} [{q1:.1f}, {q3:.1f}]"
 
 
@@ -178,13 +190,16 @@ def _fmt(x) -> str:
     return "" if x is None else str(x)
 
 
-def make_report(out_dir: str | Path) -> list[Path]:
-    """Write the figures and report.md of a results folder; returns the files written."""
+def make_report(out_dir: str | Path, metric: str = "accuracy") -> list[Path]:
+    """Write the figures, report.md and findings.json of a results folder; returns the files written.
+    metric: the score the figures and the median tables show (METRICS); the findings test every one."""
     out = Path(out_dir)
+    if metric not in METRICS:
+        raise ConfigError(f"metric must be one of {', '.join(METRICS)} (got {metric!r})")
     if not (out / "results.csv").exists():
         raise ConfigError(f"{out} holds no results.csv (run `curiojax sweep` or `curiojax run` first)")
-    res = Table(out / "results.csv", "checkpoint")
-    curves = Table(out / "curves.csv", "interactions") if (out / "curves.csv").exists() else None
+    res = Table(out / "results.csv", "checkpoint", metric)
+    curves = Table(out / "curves.csv", "interactions", metric) if (out / "curves.csv").exists() else None
     written = []
     figs = figure_groups(res.cells)
     xlabels = dict(fig5="n_bootstrap", fig6="τ", rules="rule")
@@ -206,8 +221,23 @@ def make_report(out_dir: str | Path) -> list[Path]:
                   f"features, {d.get('actions')} actions; m = {meta.get('grid', {}).get('m')}. "
                   f"Device: {dev.get('device_kind')} ({dev.get('platform')}). Grid time: "
                   f"{sum(v for k, v in tm.get('parts_s', {}).items() if k.startswith('action')):.1f} s over the parts.")
-    md.append(f"\nAccuracies in percent, as median [first quartile, third quartile] over the {len(res.orderings)} "
-              f"orderings; pooled values first average each ordering over the {len(res.actions)} action(s).\n")
+    md.append(f"\nTest {METRIC_NAMES[metric]} in percent, as median [first quartile, third quartile] over the "
+              f"{len(res.orderings)} orderings; pooled values first average each ordering over the "
+              f"{len(res.actions)} action(s).\n")
+    ceil = None
+    if (out / "ceiling.csv").exists():
+        with open(out / "ceiling.csv", newline="") as f:
+            ceil = list(csv.DictReader(f))
+    has_ceiling = bool(ceil) and [int(r["action"]) for r in ceil] == res.actions
+    claims = findings.paper_claims(res.cells, res.at, has_ceiling)
+    tested = {}
+    for m, scores in res.scores.items():  # a ceiling without this metric's column: NaN, inconclusive
+        ceiling = np.array([float(r.get(m) or "nan") for r in ceil]) if has_ceiling else None
+        tested[m] = findings.evaluate(scores, res.cells, res.at, ceiling, claims)
+    write_text_atomic(out / "findings.json", json.dumps(
+        {"alpha": findings.ALPHA, "margin": findings.MARGIN, "orderings": len(res.orderings),
+         "actions": res.actions, "metrics": tested}, indent=1) + "\n")
+    md.append(_findings_md(tested, len(res.orderings)))
 
     pooled = res.pooled()
     for name, (title, groups) in figs.items():
@@ -229,9 +259,7 @@ def make_report(out_dir: str | Path) -> list[Path]:
         md.append(_md_table(["cell"] + [f"action {a}" for a in res.actions],
                             [[cell_label(c)] + [_miq(res.acc[i, k, :, j]) for k in range(len(res.actions))]
                              for i, c in enumerate(res.cells)]))
-    if (out / "ceiling.csv").exists():
-        with open(out / "ceiling.csv", newline="") as f:
-            ceil = list(csv.DictReader(f))
+    if ceil:
         md.append("\n## Ceiling: batch linear SVM on all training candidates\n")
         md.append("ReliefF on the whole pool picks the top-m features, and the learner's dual solver is run to "
                   "convergence on every candidate (see `curiojax.sweep.batch_ceiling`).\n")
@@ -252,8 +280,41 @@ def make_report(out_dir: str | Path) -> list[Path]:
     md.append("\n## Figures\n")
     md += [f"- [{p.name}]({p.name})" for p in written]
     write_text_atomic(out / "report.md", "\n".join(md) + "\n")
-    written.append(out / "report.md")
-    return written
+    return written + [out / "report.md", out / "findings.json"]
+
+
+def _findings_md(tested: dict, orderings: int) -> str:
+    """The findings section of report.md: one verdict per claim and metric, then every comparison."""
+    metrics = list(tested)
+    if not any(tested.values()):
+        return "## Findings\n\nNo claim of the paper can be tested with these cells.\n"
+    md = [f"## Findings: the paper's claims, paired over the {orderings} orderings\n",
+          f"Each comparison is the difference of two cells' test scores ordering by ordering (pooled: each "
+          f"ordering averaged over the actions): its median with a 95% bootstrap interval, in points, and the "
+          f"Wilcoxon signed-rank p. \"as good as\" allows a margin of {100 * findings.MARGIN:g} point; "
+          f"verdicts at α = {findings.ALPHA} (`curiojax.findings`; every number in findings.json).\n"]
+    names = [c["claim"] for c in tested[metrics[0]]]
+    md.append(_md_table(["claim"] + [METRIC_NAMES[m] for m in metrics],
+                        [[next(c["text"] for c in tested[metrics[0]] if c["claim"] == n)]
+                         + [next(c["verdict"] for c in tested[m] if c["claim"] == n) for m in metrics] for n in names]))
+    rows = []
+    for i, n in enumerate(names):
+        for j, comp in enumerate(tested[metrics[0]][i]["comparisons"]):
+            label = f"{_cell_text(comp['a'])} − {comp['b'] if comp['b'] == 'ceiling' else _cell_text(comp['b'])}"
+            cells = []
+            for m in metrics:
+                r = tested[m][i]["comparisons"][j]["pooled"]
+                cells.append("–" if r["median"] is None else
+                             f"{100 * r['median']:+.1f} [{100 * r['ci95'][0]:+.1f}, {100 * r['ci95'][1]:+.1f}], "
+                             f"p = {r['p']:.3g}, {r['verdict']}")
+            rows.append([n, label, comp["checkpoint"], comp["kind"]] + cells)
+    md.append("\n" + _md_table(["claim", "comparison", "at", "kind"] + [METRIC_NAMES[m] for m in metrics], rows))
+    return "\n".join(md)
+
+
+def _cell_text(c: dict) -> str:
+    tau = "none" if c["tau"] == "inf" else f"{c['tau']:g}"
+    return f"{c['rule']} n_b={c['n_bootstrap']} τ={tau}"
 
 
 def _read_json(path: Path) -> dict | None:

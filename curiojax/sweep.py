@@ -42,15 +42,17 @@ import numpy as np
 
 from curiojax.errors import ConfigError
 from curiojax import config as cf
-from curiojax import grid, learner
+from curiojax import grid, learner, scores
 from curiojax.grid import LearnData, run_grid
 from curiojax.io import device_info, package_versions, savez_atomic, write_text_atomic
 
-RESULT_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "checkpoint", "accuracy", "candidates_used",
-                  "reached")
-CURVE_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "interactions", "accuracy", "reached")
-CEILING_COLUMNS = ("action", "accuracy", "train_accuracy", "features", "candidates", "converged", "majority")
-_PART_FIELDS = ("accuracy", "reached", "consumed", "interactions", "candidates", "selected")
+METRICS = ("accuracy", "balanced_accuracy", "auc")   # test scores of every model (`curiojax.scores`)
+RESULT_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "checkpoint") + METRICS + (
+    "candidates_used", "reached")
+CURVE_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "interactions") + METRICS + ("reached",)
+CEILING_COLUMNS = ("action",) + METRICS + ("train_accuracy", "features", "candidates", "converged", "majority")
+_PART_FIELDS = METRICS + ("reached", "consumed", "interactions", "candidates", "selected")
+CEILING_FIELDS = METRICS + ("train_accuracy", "converged", "features", "decision")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,7 +158,7 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
     ceiling = None
     if learn.ceiling:
         path = out / "parts" / f"{run_hash}-ceiling.npz"
-        ceiling = _load_part(path, run_hash)
+        ceiling = _load_part(path, run_hash, CEILING_FIELDS)
         if ceiling is None:
             t0 = time.perf_counter()
             ceiling = batch_ceiling(data, actions, gcfg.n_select, learn.neighbours, learn.svm(), gcfg.scaling)
@@ -316,13 +318,14 @@ def _action_data(data: LearnData, actions: tuple[int, ...]) -> LearnData:
     return LearnData(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx])
 
 
-def _load_part(path: Path, run_hash: str) -> dict | None:
-    """A finished part, or None when it is absent, unreadable or of another hash (then it is redone)."""
+def _load_part(path: Path, run_hash: str, fields: tuple[str, ...] = _PART_FIELDS) -> dict | None:
+    """A finished part, or None when it is absent, unreadable, of another hash or without one of
+    `fields` (written by an older version; then it is redone)."""
     if not path.exists():
         return None
     try:
         with np.load(path, allow_pickle=False) as z:
-            if str(z["hash"]) != run_hash:
+            if str(z["hash"]) != run_hash or not set(fields) <= set(z.files):
                 return None
             return {k: z[k] for k in z.files if k != "hash"}
     except (OSError, ValueError, KeyError):
@@ -337,8 +340,9 @@ def tables(parts: dict[int, dict], cells, score_at: tuple[int, ...], checkpoints
     """results.csv and curves.csv text from the parts {action: arrays (O, C, Q) of GridResult fields}.
 
     results: the `checkpoints`; curves: every scored interaction count (`GridConfig.score_at`).
-    accuracy: test accuracy (fraction); candidates_used: candidates of the pool consumed, bootstrap
-    included; reached: 1 when the checkpoint's interaction happened (else the final model was scored)."""
+    accuracy, balanced_accuracy, auc: test scores (fractions; auc empty when the test labels have one
+    class); candidates_used: candidates of the pool consumed, bootstrap included; reached: 1 when the
+    checkpoint's interaction happened (else the final model was scored)."""
     q_of = {c: i for i, c in enumerate(score_at)}
     res, cur = io.StringIO(), io.StringIO()
     wr, wc = csv.writer(res, lineterminator="\n"), csv.writer(cur, lineterminator="\n")
@@ -346,16 +350,22 @@ def tables(parts: dict[int, dict], cells, score_at: tuple[int, ...], checkpoints
     wc.writerow(CURVE_COLUMNS)
     for a in sorted(parts):
         p = parts[a]
-        acc, reached, consumed = p["accuracy"], p["reached"], p["consumed"]
-        for o in range(acc.shape[0]):
+        reached, consumed = p["reached"], p["consumed"]
+        for o in range(reached.shape[0]):
             for ci, cell in enumerate(cells):
                 head = (a, o, cell.rule, format_tau(cell.tau), cell.n_bootstrap)
                 for c in checkpoints:
                     q = q_of[c]
-                    wr.writerow(head + (c, f"{acc[o, ci, q]:.6f}", int(consumed[o, ci, q]), int(reached[o, ci, q])))
+                    wr.writerow(head + (c,) + tuple(_score(p[m][o, ci, q]) for m in METRICS)
+                                + (int(consumed[o, ci, q]), int(reached[o, ci, q])))
                 for c, q in q_of.items():
-                    wc.writerow(head + (c, f"{acc[o, ci, q]:.6f}", int(reached[o, ci, q])))
+                    wc.writerow(head + (c,) + tuple(_score(p[m][o, ci, q]) for m in METRICS) + (int(reached[o, ci, q]),))
     return res.getvalue(), cur.getvalue()
+
+
+def _score(v) -> str:
+    """A score as written in the tables: 6 decimals, empty when undefined (NaN)."""
+    return "" if np.isnan(v) else f"{v:.6f}"
 
 
 def majority_rate(data: LearnData, actions: tuple[int, ...]) -> np.ndarray:
@@ -371,8 +381,9 @@ def ceiling_table(ceiling: dict, majority: np.ndarray, actions: tuple[int, ...],
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(CEILING_COLUMNS)
     for i, a in enumerate(actions):
-        w.writerow((a, f"{ceiling['accuracy'][i]:.6f}", f"{ceiling['train_accuracy'][i]:.6f}", int(ceiling["features"]),
-                    n, int(ceiling["converged"][i]), f"{majority[i]:.6f}"))
+        w.writerow((a,) + tuple(_score(ceiling[m][i]) for m in METRICS) + (
+            f"{ceiling['train_accuracy'][i]:.6f}", int(ceiling["features"]), n, int(ceiling["converged"][i]),
+            f"{majority[i]:.6f}"))
     return buf.getvalue()
 
 
@@ -388,14 +399,19 @@ def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm
     pool's mean and std, the pool being this cell's bootstrap set), and the learner's dual
     solver (`learner.bootstrap`: LinearSVC's hinge objective with C) is run to convergence
     (max |projected gradient| < svm.tol, at most 100 n coordinate steps; `converged` says which).
-    Returns arrays over the actions: accuracy, train_accuracy (float32, fractions), converged (bool),
-    decision (A, n_test) the test samples' decision values (margin units); and features (m)."""
+    Returns arrays over the actions: accuracy, balanced_accuracy, auc, train_accuracy (float32,
+    fractions), converged (bool), decision (A, n_test) the test samples' decision values (margin units);
+    and features (m)."""
     idx = jnp.asarray(actions)
     n = data.X_train.shape[0]
     svm = dataclasses.replace(svm, bootstrap_steps=max(svm.bootstrap_steps, 100 * n))
     acc, train, conv, f = _ceiling(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx], m, k, svm, scaling)
-    return dict(accuracy=np.asarray(acc), train_accuracy=np.asarray(train), converged=np.asarray(conv),
-                features=np.int64(m), decision=np.asarray(f))
+    f, y_test = np.asarray(f), np.asarray(data.y_test)[np.asarray(actions)]
+    other = [scores.scores(y, v) for y, v in zip(y_test, f)]
+    return dict(accuracy=np.asarray(acc),
+                balanced_accuracy=np.array([s["balanced_accuracy"] for s in other], np.float32),
+                auc=np.array([np.nan if s["auc"] is None else s["auc"] for s in other], np.float32),
+                train_accuracy=np.asarray(train), converged=np.asarray(conv), features=np.int64(m), decision=f)
 
 
 @functools.partial(jax.jit, static_argnames=("m", "k", "svm", "scaling"))

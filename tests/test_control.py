@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from curiojax import control as C
+from curiojax import dataset as D
 from curiojax import physics as ph
 from curiojax import scene as sc
 from curiojax.control import comparison
@@ -304,3 +305,21 @@ def test_wander_refuses_bad_slots_in_one_line(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "--slots" in err[0] and "[0, 64]" in err[0]
     assert not (tmp_path / "w").exists()
+
+
+def test_wander_world_comes_from_a_sweep_file(tmp_path, capsys):
+    """--world: the rooms, start poses and masses of a sweep file's [data]; a bad [data] key is one line."""
+    import argparse
+    from curiojax import cli
+    from curiojax.commands import wander
+    world = tmp_path / "w.toml"
+    world.write_text("[data]\ndensity = 2.0\nroom_size = 3.0\nturn_clearance = 0.35\nrolling_mass = 10.0\n"
+                     "train_poses = 7\n")
+    got = wander._world(argparse.Namespace(world=str(world), objects=100, room_size=3.0))
+    assert {"density": 2.0, "room_size": 3.0, "turn_clearance": 0.35, "rolling_mass": 10.0}.items() <= got.items()
+    room = D.DataConfig(**got)
+    assert room.objects == 18 and room.physics.rolling_mass == 10.0 and room.physics.robot.turn_clearance == 0.35
+    world.write_text("[data]\nrolling_mass = -1.0\n")
+    assert cli.main(["wander", "--world", str(world), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "rolling_mass" in err[0] and not (tmp_path / "o").exists()

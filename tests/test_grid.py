@@ -97,6 +97,7 @@ def test_bootstrap_model_matches_linear_svc_under_each_scaling(data, scaling):
     """tau = 0 keeps the bootstrap model: it must be LinearSVC's on the bootstrap set's selected features,
     as they are ("none") or standardised with the bootstrap set's or the whole pool's statistics.
     Features are rescaled by up to 30x and offset so that the scalings give different models."""
+    from sklearn.metrics import balanced_accuracy_score, roc_auc_score
     from sklearn.svm import LinearSVC
     rng = np.random.default_rng(1)
     scales = (10.0 ** rng.uniform(-1.0, 1.5, data.X_train.shape[1])).astype(np.float32)
@@ -127,3 +128,6 @@ def test_bootstrap_model_matches_linear_svc_under_each_scaling(data, scaling):
                 Zb, np.asarray(data.y_train)[a, perm[:nb]])
             ref_acc = float(np.mean(ref.predict(Zt) == np.asarray(data.y_test)[a]))
             assert abs(float(res.accuracy[a, o, 0, 0]) - ref_acc) <= 0.02, (scaling, o, a, ref_acc)
+            y_t = np.asarray(data.y_test)[a]   # the other scores of the same model, by scikit-learn
+            assert abs(float(res.balanced_accuracy[a, o, 0, 0]) - balanced_accuracy_score(y_t, ref.predict(Zt))) <= 0.03
+            assert abs(float(res.auc[a, o, 0, 0]) - roc_auc_score(y_t, ref.decision_function(Zt))) <= 0.03

@@ -117,6 +117,16 @@ def test_sweep_files_parse_to_the_paper_cells():
     sparse = config.load(ROOT / "sweeps/objects40.toml")
     assert sparse.data_kwargs["objects"] == 40 and sparse.learn.scaling == "minmax"
     assert sparse.learn.cells == paper.learn.cells[:-1]                     # the paper's cells, no LASVM
+    learnable = config.load(ROOT / "sweeps/learnable.toml")   # the calibrated world, the paper's protocol
+    assert learnable.learn == paper.learn and learnable.data_kwargs["train_poses"] == 3000
+    from curiojax import dataset
+    world = dataset.DataConfig(**learnable.data_kwargs)
+    assert world.objects == 30 and world.turn_clearance == 0.35 and world.physics.rolling_mass == 10
+    for name in ("paper", "learnable"):   # 100 orderings, nothing else changed
+        hundred = config.load(ROOT / f"sweeps/{name}100.toml")
+        base = config.load(ROOT / f"sweeps/{name}.toml")
+        assert hundred.data_kwargs == base.data_kwargs and hundred.learn.orderings == 100
+        assert hundred.learn.cells == base.learn.cells and hundred.learn.checkpoints == base.learn.checkpoints
 
 
 def test_cells_of_rules_and_defaults():
@@ -278,7 +288,7 @@ def test_report(cli_sweep, tmp_path):
         w.writerows(rows)
     (only5 / "label_stats.json").write_text('{"traversable_rate": {"action 0": 0.4}, "flagged": 3}')
     written = {p.name for p in report.make_report(only5)}
-    assert written == {"fig5.png", "report.md"}
+    assert written == {"fig5.png", "report.md", "findings.json"}
     md = (only5 / "report.md").read_text()
     assert "Label statistics" in md and "flagged: 3" in md and "action 0 | 0.4" in md
 

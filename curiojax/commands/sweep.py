@@ -35,6 +35,6 @@ def data(args) -> int:
 
 def make_report(args) -> int:
     """The figures and report.md of a results folder; prints each file written."""
-    for path in report.make_report(args.dir):
+    for path in report.make_report(args.dir, args.metric):
         print(path)
     return 0

@@ -19,16 +19,26 @@ from curiojax import control as ctl
 from curiojax import dataset as D
 from curiojax import physics as ph
 from curiojax import plots
-from curiojax import scene as sc
 from curiojax.errors import ConfigError, check
 from curiojax.io import device_label, save_figure, savez_atomic, write_text_atomic
 
 
-def _dataset_for(args, progress=True):
-    """The training data: --dataset FILE, or a small dataset built with curiojax.dataset (cached)."""
+def _world(args) -> dict:
+    """The [data] keys of the rooms: --world's, or --objects and --room-size."""
+    if not args.world:
+        return {"objects": args.objects, "room_size": args.room_size}
+    from curiojax import config as cf
+    keep = ("objects", "density", "room_size", "wall_margin", "turn_clearance", "rolling_mass", "blocking_mass",
+            "physics")
+    return {k: v for k, v in cf.load(args.world).data_kwargs.items() if k in keep}
+
+
+def _dataset_for(args, world: dict, progress=True):
+    """The training data: --dataset FILE, or a small dataset of the world built with curiojax.dataset (cached)."""
     if args.dataset:
         return D.load_dataset(args.dataset)
-    cfg = D.DataConfig(train_poses=args.train_poses, test_poses=1, seed=args.seed, batch=min(64, args.train_poses))
+    cfg = D.DataConfig(train_poses=args.train_poses, test_poses=1, seed=args.seed, batch=min(64, args.train_poses),
+                       **(world if args.world else {}))
     return D.load_dataset(D.build_dataset(cfg, args.cache, progress=progress))
 
 
@@ -50,13 +60,17 @@ def main(args) -> int:
     slots = tuple(args.slots) if args.slots else ph.PhysicsConfig().slots
     check(all(0 <= n <= 64 for n in slots) and sum(slots) >= 1, "--slots",
            "3 integers in [0, 64] (boxes, spheres, cylinders), at least 1 in all", list(slots))
+    world = _world(args)
+    room = D.DataConfig(**world)     # the world's rooms, robot and physics, validated as [data] is
     # Warp's contact buffer: the default 64 per world for the default 14 simulated objects, scaled with them
-    physics = ph.PhysicsConfig(engine=args.engine, slots=slots, warp_contacts=64 * math.ceil(sum(slots) / 14))
-    config = ctl.WanderConfig(steps=args.steps, physics=physics)
+    physics = dataclasses.replace(room.physics, engine=args.engine, slots=slots,
+                                  warp_contacts=64 * math.ceil(sum(slots) / 14))
+    config = ctl.WanderConfig(steps=args.steps, physics=physics, perception=room.perception)
+    objects, room_size = room.objects, room.room_size
     if args.engine == "warp":
         check(ph.warp_installed(), "--engine", f'"warp" with warp-lang installed ({ph.WARP_INSTALL}), or "mjx"',
               args.engine)
-    scene_cfg = sc.SceneConfig(room_size=args.room_size, n_objects=args.objects)
+    scene_cfg = room.perception.scene
     log = lambda msg: print(f"wander: {msg}", file=sys.stderr, flush=True)
     key = jax.random.PRNGKey(args.seed)
     k_train, k_rooms = jax.random.split(key)
@@ -66,7 +80,7 @@ def main(args) -> int:
         _check_classifiers(curious, info, config, f"--classifiers {args.classifiers}")
         data_note = f"loaded from {args.classifiers}"
     else:
-        ds = _dataset_for(args)
+        ds = _dataset_for(args, world)
         check(ds.X_train.shape[1] == config.n_features, "dataset features", f"{config.n_features} per pose",
                ds.X_train.shape[1])
         data_note = f"trained on {ds.path} ({ds.X_train.shape[0]} training poses)"
@@ -78,7 +92,7 @@ def main(args) -> int:
             plain, plain_info = ctl.train_classifiers(ds, k_train, 50, math.inf, budget=400, scaling=args.scaling)
             ctl.save_classifiers(plain, out / "classifiers" / "no_curiosity_400", plain_info, config.n_features)
     t_train = time.perf_counter() - t0
-    meta = {"steps": args.steps, "seed": args.seed, "objects": args.objects, "room_size": args.room_size,
+    meta = {"steps": args.steps, "seed": args.seed, "objects": objects, "room_size": room_size, "world": world,
             "engine": args.engine, "slots": list(slots), "scaling": args.scaling,
             "classifiers": data_note, "training": info, "device": device_label(),
             "train_s": round(t_train, 1)}
@@ -90,13 +104,13 @@ def main(args) -> int:
         t1 = time.perf_counter()
         # The trajectories depend on the rooms (count, seed, objects, size), the wander's configuration (steps,
         # physics, re-simulation), the classifiers and the loop's version, nothing else.
-        h = hashlib.sha256(json.dumps([ctl.WANDER_VERSION, args.rooms, args.seed, args.objects, args.room_size,
+        h = hashlib.sha256(json.dumps([ctl.WANDER_VERSION, args.rooms, args.seed, objects, room_size,
                                        repr(config)]).encode())
         for leaf in jax.tree.leaves((curious, plain)):
             h.update(np.ascontiguousarray(leaf).tobytes())
         result = ctl.compare(config, ctrl, scenes, poses, keys, args.chunk, parts=out / "parts" / h.hexdigest()[:16])
         meta["run_s"] = round(time.perf_counter() - t1, 1)
-        note = (f"\n{args.rooms} random rooms ({args.objects} objects, {args.room_size:g} m), {args.steps} actions "
+        note = (f"\n{args.rooms} random rooms ({objects} objects, {room_size:g} m), {args.steps} actions "
                 f"each, seed {args.seed}; the same rooms, start poses and step keys for every controller. Curious: "
                 f"tau 0.5, n_bootstrap 50, {np.mean(info['interactions']):.0f} interactions on average over the "
                 f"actions; no curiosity: tau inf, 400 interactions (reached for "

@@ -1,0 +1,86 @@
+"""The findings (`curiojax.findings`): the signed-rank test against SciPy's exact Wilcoxon, the verdict rules,
+and a results folder with planted effects whose report must name each claim's verdict."""
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from curiojax import findings, report, sweep
+from curiojax.grid import Cell
+
+
+def test_signed_rank_matches_scipy_exact():
+    stats = pytest.importorskip("scipy.stats")
+    rng = np.random.default_rng(0)
+    for n, shift in ((8, 0.0), (12, 0.5), (15, -0.3)):
+        d = rng.normal(shift, 1.0, n)
+        for alt in ("two-sided", "greater", "less"):
+            want = stats.wilcoxon(d, alternative=alt, method="exact").pvalue
+            assert abs(findings.signed_rank_p(d, alt) - want) < 1e-9, (n, alt)
+    d = rng.normal(0.4, 1.0, 40)      # beyond EXACT_UP_TO: random flips, close to the exact value
+    assert abs(findings.signed_rank_p(d) - stats.wilcoxon(d, method="exact").pvalue) < 0.01
+    assert findings.signed_rank_p(np.zeros(5)) == 1.0
+
+
+def test_verdict_rules():
+    up = np.linspace(0.02, 0.06, 10)
+    assert findings.verdict(up, "better")["verdict"] == findings.HOLDS
+    assert findings.verdict(-up, "better")["verdict"] == findings.CONTRADICTED
+    noise = np.array([0.01, -0.01, 0.02, -0.02, 0.0, 0.005, -0.005, 0.015, -0.015, 0.001])
+    assert findings.verdict(noise, "better")["verdict"] == findings.INCONCLUSIVE
+    assert findings.verdict(noise, "as good")["verdict"] == findings.HOLDS            # within the 1-point margin
+    assert findings.verdict(noise - 0.05, "as good")["verdict"] == findings.CONTRADICTED
+    r = findings.verdict(up, "better")
+    assert r["orderings"] == 10 and r["ci95"][0] <= r["median"] <= r["ci95"][1] and r["p"] == 2 / 1024
+    assert findings.combine([findings.HOLDS, findings.INCONCLUSIVE]) == findings.INCONCLUSIVE
+
+
+ORDERINGS = 12
+CELLS = [Cell("curious", nb, 0.5) for nb in (10, 25, 100)] + [Cell("curious", 50, t) for t in (0.1, 0.5, 1.0, math.inf)]
+
+
+def planted(cell: Cell, checkpoint: int, o: int, rng) -> float:
+    """Planted scores: 25 above 10 at the 100th; 25 = 100; tau = 1 above 0.5 at the 250th; no curiosity
+    below 0.5 everywhere; per-ordering noise of 0.5 point."""
+    acc = 0.70 + 0.002 * o + rng.normal(0, 0.005)
+    if cell.n_bootstrap == 10 and checkpoint == 100:
+        acc -= 0.05
+    if cell.tau == 1.0 and checkpoint == 250:
+        acc += 0.05
+    if math.isinf(cell.tau):
+        acc -= 0.04
+    return acc
+
+
+def test_report_names_each_planted_verdict(tmp_path):
+    rng = np.random.default_rng(0)
+    with open(tmp_path / "results.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(sweep.RESULT_COLUMNS)
+        for a in (0, 1):
+            for o in range(ORDERINGS):
+                for c in CELLS:
+                    for q in (100, 250, 400):
+                        acc = planted(c, q, o, rng)
+                        w.writerow([a, o, c.rule, sweep.format_tau(c.tau), c.n_bootstrap, q, acc, acc - 0.1, "",
+                                    q, 1])
+    with open(tmp_path / "ceiling.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(sweep.CEILING_COLUMNS)
+        for a in (0, 1):
+            w.writerow([a, 0.80, 0.75, "", 0.9, 50, 120, 1, 0.6])   # 10 points above the curious learner
+    report.make_report(tmp_path)
+    got = json.loads((tmp_path / "findings.json").read_text())
+    assert got["orderings"] == ORDERINGS
+    verdicts = {c["claim"]: c["verdict"] for c in got["metrics"]["accuracy"]}
+    assert verdicts == {"bootstrap_10_below_25": "holds", "bootstrap_25_as_good_as_100": "holds",
+                        "tau_0.5_best": "contradicted", "curiosity_helps": "holds", "reaches_ceiling": "contradicted"}
+    auc = {c["claim"]: c["verdict"] for c in got["metrics"]["auc"]}   # no AUC in the file: nothing to test
+    assert set(auc.values()) == {"inconclusive"}
+    tau = next(c for c in got["metrics"]["accuracy"] if c["claim"] == "tau_0.5_best")
+    worse = [c for c in tau["comparisons"] if c["pooled"]["verdict"] == "contradicted"]
+    assert [(c["b"]["tau"], c["checkpoint"]) for c in worse] == [(1.0, 250)]
+    md = (tmp_path / "report.md").read_text()
+    assert "## Findings" in md and "contradicted" in md and "ROC AUC" in md
