@@ -296,3 +296,36 @@ def ladder_figure(entry: dict, title: str):
     ax.set_title(f"{title}: {100 * rate:.0f}% traversable", fontsize=9)
     fig.tight_layout()
     return fig
+
+
+def worlds_figure(audits: dict[str, dict], metric: str = "balanced_accuracy"):
+    """Several worlds' ladders side by side (audits: name -> `audit.run_audit` result): one panel per
+    action, the rungs' test `metric` per world, each world's traversable rate in its legend label."""
+    names = list(audits)
+    n_actions = len(audits[names[0]]["actions"])
+    rungs = [r for r in audits[names[0]]["actions"][0]["rungs"]]
+    cols = min(4, n_actions)
+    rows = -(-n_actions // cols)
+    fig, axes = _figure((3.4 * cols, 3.0 * rows), rows, cols, squeeze=False, sharey=True)
+    axes = axes.ravel()
+    for ax in axes[n_actions:]:
+        ax.set_visible(False)
+    width = 0.8 / len(names)
+    colours = ["tab:grey", "tab:green", "tab:blue", "tab:orange"]
+    for a, ax in enumerate(axes[:n_actions]):
+        for w, name in enumerate(names):
+            e = audits[name]["actions"][a]
+            vals = [e["rungs"][r][metric] if r in e["rungs"] else np.nan for r in rungs]
+            ax.bar(np.arange(len(rungs)) + (w - (len(names) - 1) / 2) * width, vals, width,
+                   color=colours[w % len(colours)],
+                   label=f"{name} ({100 * e['traversable_rate']['test']:.0f}% traversable)")
+        angle = audits[names[0]]["actions"][a].get("angle_deg")
+        ax.set_title(f"action {a}" + ("" if angle is None else f" ({angle:+g}°)"), fontsize=9)
+        ax.set_xticks(np.arange(len(rungs)), rungs, fontsize=7, rotation=30)
+        ax.set_ylim(0, 1)
+        ax.grid(axis="y", alpha=0.3)
+    for ax in axes[::cols]:
+        ax.set_ylabel(f"test {metric.replace('_', ' ')}")
+    axes[0].legend(fontsize=6, loc="lower left")
+    fig.tight_layout()
+    return fig
