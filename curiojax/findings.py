@@ -14,6 +14,11 @@ number per action, d_o = score(A, o) - ceiling). Per comparison:
   "as good as" claims (A not worse than B by more than the margin `MARGIN`, 1 point): the one-sided test
   of d + margin > 0 (holds at p < alpha), and *contradicted* when d + margin < 0 is significant instead.
 
+A comparison of two learners that both sit at chance (the median pooled score of each within MARGIN of
+the chance level: the majority rate for accuracy, 0.5 for balanced accuracy and AUC) is *inconclusive*
+whatever its test says (`at_chance`): two learners that answer "blocked" everywhere are equal, and that
+equality says nothing about the paper's claim.
+
 A claim over several comparisons (tau = 0.5 against each other tau, at two checkpoints) holds when every
 one holds, is contradicted when any is, else inconclusive. "pooled" compares each ordering's score
 averaged over the actions; each action is also tested alone. No correction for multiple comparisons.
@@ -151,10 +156,13 @@ def paper_claims(cells: list[Cell], checkpoints: list[int], ceiling: bool) -> li
 
 
 def evaluate(scores: np.ndarray, cells: list[Cell], checkpoints: list[int], ceiling: np.ndarray | None,
-                claims: list[Claim]) -> list[dict]:
+             claims: list[Claim], chance: np.ndarray | float | None = None) -> list[dict]:
     """The claims tested on scores (C, A, O, Q) (cells x actions x orderings x checkpoints, NaN where
-    undefined) with ceiling (A,) or None. Returns JSON-ready dicts, one per claim: its verdict, and per
-    comparison the pooled test and one per action."""
+    undefined) with ceiling (A,) or None; chance: the score of answering one label everywhere, per
+    action (A,) or one number (None: not checked). Returns JSON-ready dicts, one per claim: its verdict,
+    and per comparison the pooled test and one per action."""
+    n_actions = scores.shape[1]
+    chance = None if chance is None else np.broadcast_to(np.asarray(chance, np.float64), (n_actions,))
     ci = {c: i for i, c in enumerate(cells)}
     qi = {q: i for i, q in enumerate(checkpoints)}
     out = []
@@ -165,10 +173,19 @@ def evaluate(scores: np.ndarray, cells: list[Cell], checkpoints: list[int], ceil
             b = np.broadcast_to(ceiling[:, None], a.shape) if cmp.b is None else scores[ci[cmp.b], :, :, qi[cmp.checkpoint]]
             d = a - b
             whole = np.all(np.isfinite(d), axis=1)            # an action whose score is undefined is left out
+            pooled = verdict(np.mean(d[whole], axis=0) if whole.any() else np.array([]), cmp.kind)
+            per_action = [verdict(row, cmp.kind) for row in d]
+            if chance is not None and whole.any():
+                near = lambda x, c: bool(abs(np.median(x) - c) <= MARGIN)
+                pooled["at_chance"] = near(a[whole].mean(0), chance[whole].mean()) and \
+                    near(b[whole].mean(0), chance[whole].mean())
+                for r, ra, rb, c in zip(per_action, a, b, chance):
+                    r["at_chance"] = bool(np.all(np.isfinite(ra))) and near(ra, c) and near(rb, c)
+                for r in [pooled] + per_action:
+                    if r.get("at_chance"):
+                        r["verdict"] = INCONCLUSIVE
             comps.append({"a": _cell(cmp.a), "b": "ceiling" if cmp.b is None else _cell(cmp.b),
-                          "checkpoint": cmp.checkpoint, "kind": cmp.kind,
-                          "pooled": verdict(np.mean(d[whole], axis=0) if whole.any() else np.array([]), cmp.kind),
-                          "per_action": [verdict(row, cmp.kind) for row in d]})
+                          "checkpoint": cmp.checkpoint, "kind": cmp.kind, "pooled": pooled, "per_action": per_action})
         out.append({"claim": claim.name, "text": claim.text,
                     "verdict": combine([c["pooled"]["verdict"] for c in comps]), "comparisons": comps})
     return out

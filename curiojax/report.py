@@ -231,9 +231,12 @@ def make_report(out_dir: str | Path, metric: str = "accuracy") -> list[Path]:
     has_ceiling = bool(ceil) and [int(r["action"]) for r in ceil] == res.actions
     claims = findings.paper_claims(res.cells, res.at, has_ceiling)
     tested = {}
+    majority = np.array([float(r.get("majority") or "nan") for r in ceil]) if has_ceiling else None
     for m, scores in res.scores.items():  # a ceiling without this metric's column: NaN, inconclusive
         ceiling = np.array([float(r.get(m) or "nan") for r in ceil]) if has_ceiling else None
-        tested[m] = findings.evaluate(scores, res.cells, res.at, ceiling, claims)
+        chance = 0.5 if m != "accuracy" else (majority if majority is not None and np.isfinite(majority).all()
+                                               else None)
+        tested[m] = findings.evaluate(scores, res.cells, res.at, ceiling, claims, chance)
     write_text_atomic(out / "findings.json", json.dumps(
         {"alpha": findings.ALPHA, "margin": findings.MARGIN, "orderings": len(res.orderings),
          "actions": res.actions, "metrics": tested}, indent=1) + "\n")
@@ -292,7 +295,9 @@ def _findings_md(tested: dict, orderings: int) -> str:
           f"Each comparison is the difference of two cells' test scores ordering by ordering (pooled: each "
           f"ordering averaged over the actions): its median with a 95% bootstrap interval, in points, and the "
           f"Wilcoxon signed-rank p. \"as good as\" allows a margin of {100 * findings.MARGIN:g} point; "
-          f"verdicts at α = {findings.ALPHA} (`curiojax.findings`; every number in findings.json).\n"]
+          f"verdicts at α = {findings.ALPHA}. Two learners both at chance (within that margin of the majority "
+          f"rate in accuracy, of 0.5 in balanced accuracy and AUC) are inconclusive, whatever the test says "
+          f"(`curiojax.findings`; every number in findings.json).\n"]
     names = [c["claim"] for c in tested[metrics[0]]]
     md.append(_md_table(["claim"] + [METRIC_NAMES[m] for m in metrics],
                         [[next(c["text"] for c in tested[metrics[0]] if c["claim"] == n)]
@@ -306,7 +311,7 @@ def _findings_md(tested: dict, orderings: int) -> str:
                 r = tested[m][i]["comparisons"][j]["pooled"]
                 cells.append("–" if r["median"] is None else
                              f"{100 * r['median']:+.1f} [{100 * r['ci95'][0]:+.1f}, {100 * r['ci95'][1]:+.1f}], "
-                             f"p = {r['p']:.3g}, {r['verdict']}")
+                             f"p = {r['p']:.3g}, {r['verdict']}" + (" (both at chance)" if r.get("at_chance") else ""))
             rows.append([n, label, comp["checkpoint"], comp["kind"]] + cells)
     md.append("\n" + _md_table(["claim", "comparison", "at", "kind"] + [METRIC_NAMES[m] for m in metrics], rows))
     return "\n".join(md)

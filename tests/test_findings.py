@@ -84,3 +84,16 @@ def test_report_names_each_planted_verdict(tmp_path):
     assert [(c["b"]["tau"], c["checkpoint"]) for c in worse] == [(1.0, 250)]
     md = (tmp_path / "report.md").read_text()
     assert "## Findings" in md and "contradicted" in md and "ROC AUC" in md
+
+
+def test_two_learners_at_chance_are_inconclusive():
+    """Both cells at the majority rate in every ordering: equal, so "as good as" would hold; at chance it
+    is inconclusive, and a learner above chance against one at chance is still tested."""
+    cells = [Cell("curious", 25, 0.5), Cell("curious", 100, 0.5)]
+    scores = np.full((2, 1, 10, 1), 0.91)
+    claims = [findings.Claim("c", "", (findings.Comparison(cells[0], cells[1], 400, "as good"),))]
+    r = findings.evaluate(scores, cells, [400], None, claims, chance=np.array([0.91]))[0]["comparisons"][0]
+    assert r["pooled"]["at_chance"] and r["pooled"]["verdict"] == "inconclusive" and r["pooled"]["p"] < 0.05
+    scores[0] += np.linspace(0.03, 0.05, 10)[None, :, None]
+    r = findings.evaluate(scores, cells, [400], None, claims, chance=np.array([0.91]))[0]["comparisons"][0]
+    assert not r["pooled"]["at_chance"] and r["pooled"]["verdict"] == "holds"
