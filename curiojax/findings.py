@@ -12,7 +12,8 @@ number per action, d_o = score(A, o) - ceiling). Per comparison:
 - a verdict at alpha = 0.05. "better" claims (A above B): *holds* when the two-sided p < alpha and the
   median is positive, *contradicted* when p < alpha and it is negative, else *inconclusive*.
   "as good as" claims (A not worse than B by more than the margin `MARGIN`, 1 point): the one-sided test
-  of d + margin > 0 (holds at p < alpha), and *contradicted* when d + margin < 0 is significant instead.
+  of d + margin > 0 (holds at p < alpha), and *contradicted* when d + margin < 0 is significant instead
+  (the p reported is always that of the claim's own test: near 1 for a contradicted claim).
 
 A comparison of two learners that both sit at chance (the median pooled score of each within MARGIN of
 the chance level: the majority rate for accuracy, 0.5 for balanced accuracy and AUC) is *inconclusive*
@@ -65,7 +66,8 @@ class Claim:
 def signed_rank_p(d: np.ndarray, alternative: str = "two-sided", rng: np.random.Generator | None = None) -> float:
     """p-value of the Wilcoxon signed-rank test of the paired differences d (n,): "two-sided", "greater"
     (median above 0) or "less". Zeros are dropped; ties share their mean rank; the null distribution of
-    the positive rank sum comes from sign flips (exact up to EXACT_UP_TO differences). 1.0 without data."""
+    the positive rank sum comes from sign flips (exact up to EXACT_UP_TO differences, else FLIPS random ones,
+whose p is (k + 1) / (FLIPS + 1): at least 1e-5). 1.0 without data."""
     d = np.asarray(d, np.float64)
     d = d[d != 0]
     n = len(d)
@@ -85,8 +87,10 @@ def signed_rank_p(d: np.ndarray, alternative: str = "two-sided", rng: np.random.
         signs = (rng.random((FLIPS, n)) < 0.5).astype(np.float64)
     null = signs @ ranks
     eps = 1e-9 * ranks.sum()  # the rank sums are sums of halves: compare with a tolerance
-    greater = float(np.mean(null >= observed - eps))
-    less = float(np.mean(null <= observed + eps))
+    # exact: the share of all flips as extreme; random flips: (k + 1) / (FLIPS + 1), never 0
+    extra = 0 if n <= EXACT_UP_TO else 1
+    greater = (float(np.sum(null >= observed - eps)) + extra) / (len(null) + extra)
+    less = (float(np.sum(null <= observed + eps)) + extra) / (len(null) + extra)
     if alternative == "greater":
         return greater
     if alternative == "less":

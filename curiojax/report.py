@@ -311,7 +311,8 @@ def _findings_md(tested: dict, orderings: int) -> str:
                 r = tested[m][i]["comparisons"][j]["pooled"]
                 cells.append("–" if r["median"] is None else
                              f"{100 * r['median']:+.1f} [{100 * r['ci95'][0]:+.1f}, {100 * r['ci95'][1]:+.1f}], "
-                             f"p = {r['p']:.3g}, {r['verdict']}" + (" (both at chance)" if r.get("at_chance") else ""))
+                             f"p = {r['p']:.3g}, n = {r['orderings']}, {r['verdict']}"
+                             + (" (both at chance)" if r.get("at_chance") else ""))
             rows.append([n, label, comp["checkpoint"], comp["kind"]] + cells)
     md.append("\n" + _md_table(["claim", "comparison", "at", "kind"] + [METRIC_NAMES[m] for m in metrics], rows))
     return "\n".join(md)
