@@ -317,6 +317,7 @@ def test_wander_world_comes_from_a_sweep_file(tmp_path, capsys):
                      "train_poses = 7\n")
     got = wander._world(argparse.Namespace(world=str(world), objects=100, room_size=3.0))
     assert {"density": 2.0, "room_size": 3.0, "turn_clearance": 0.35, "rolling_mass": 10.0}.items() <= got.items()
+    assert "objects" not in got
     room = D.DataConfig(**got)
     assert room.objects == 18 and room.physics.rolling_mass == 10.0 and room.physics.robot.turn_clearance == 0.35
     world.write_text("[data]\nrolling_mass = -1.0\n")

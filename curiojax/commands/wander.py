@@ -30,7 +30,10 @@ def _world(args) -> dict:
     from curiojax import config as cf
     keep = ("objects", "density", "room_size", "wall_margin", "turn_clearance", "rolling_mass", "blocking_mass",
             "physics")
-    return {k: v for k, v in cf.load(args.world).data_kwargs.items() if k in keep}
+    world = {k: v for k, v in cf.load(args.world).data_kwargs.items() if k in keep}
+    if world.get("density") is not None:   # density sets the objects; the default count is not the world's
+        world.pop("objects", None)
+    return world
 
 
 def _dataset_for(args, world: dict, progress=True):
