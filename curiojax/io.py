@@ -16,11 +16,20 @@ import numpy as np
 PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax", "matplotlib", "curiojax")
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)   # reading the umask means setting it; put it back at once
+    os.umask(mask)
+    return mask
+
+
 def _atomic(path: str | Path, write) -> Path:
+    """Write through a temporary file in the same folder, then rename it over path. The file gets the
+    mode a plain open() would (0666 less the umask), not mkstemp's private 0600."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
