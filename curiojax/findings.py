@@ -66,8 +66,8 @@ class Claim:
 def signed_rank_p(d: np.ndarray, alternative: str = "two-sided", rng: np.random.Generator | None = None) -> float:
     """p-value of the Wilcoxon signed-rank test of the paired differences d (n,): "two-sided", "greater"
     (median above 0) or "less". Zeros are dropped; ties share their mean rank; the null distribution of
-    the positive rank sum comes from sign flips (exact up to EXACT_UP_TO differences, else FLIPS random ones,
-whose p is (k + 1) / (FLIPS + 1): at least 1e-5). 1.0 without data."""
+    the positive rank sum comes from sign flips (exact up to EXACT_UP_TO differences, else FLIPS random
+    ones, whose p is (k + 1) / (FLIPS + 1): at least 1e-5). 1.0 without data."""
     d = np.asarray(d, np.float64)
     d = d[d != 0]
     n = len(d)
