@@ -27,6 +27,7 @@ averaged over the actions; each action is also tested alone. No correction for m
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 
@@ -83,8 +84,7 @@ def signed_rank_p(d: np.ndarray, alternative: str = "two-sided", rng: np.random.
     if n <= EXACT_UP_TO:
         signs = np.array(list(itertools.product((0.0, 1.0), repeat=n)))
     else:
-        rng = np.random.default_rng(SEED) if rng is None else rng
-        signs = (rng.random((FLIPS, n)) < 0.5).astype(np.float64)
+        signs = _random_signs(n) if rng is None else (rng.random((FLIPS, n)) < 0.5).astype(np.float64)
     null = signs @ ranks
     eps = 1e-9 * ranks.sum()  # the rank sums are sums of halves: compare with a tolerance
     # exact: the share of all flips as extreme; random flips: (k + 1) / (FLIPS + 1), never 0
@@ -96,6 +96,12 @@ def signed_rank_p(d: np.ndarray, alternative: str = "two-sided", rng: np.random.
     if alternative == "less":
         return less
     return min(1.0, 2.0 * min(greater, less))
+
+
+@functools.lru_cache(maxsize=4)
+def _random_signs(n: int) -> np.ndarray:
+    """(FLIPS, n) 0/1 signs from SEED: the same for every test of n differences, so drawn once."""
+    return (np.random.default_rng(SEED).random((FLIPS, n)) < 0.5).astype(np.float64)
 
 
 def median_interval(d: np.ndarray, rng: np.random.Generator | None = None) -> tuple[float, float, float]:

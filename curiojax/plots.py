@@ -205,14 +205,20 @@ def compare_figure(result: dict):
 # Sweep reports. `table` is a `report.Table`: cells, actions, at (checkpoints or interactions) and
 # acc (C, A, O, Q) scores of the metric metric_name.
 
-def _panels(n_actions: int):
-    n = n_actions + 1 if n_actions > 1 else 1
+def _grid(n: int, width: float, height: float):
+    """A figure of n panels (sharing y), 4 to a row; (fig, the n axes, columns)."""
     cols = min(n, 4)
     rows = -(-n // cols)
-    fig, axes = _figure((4.2 * cols, 3.4 * rows), rows, cols, squeeze=False, sharey=True)
+    fig, axes = _figure((width * cols, height * rows), rows, cols, squeeze=False, sharey=True)
     for ax in axes.ravel()[n:]:
         ax.set_visible(False)
-    return fig, axes.ravel()[:n]
+    return fig, axes.ravel()[:n], cols
+
+
+def _panels(n_actions: int):
+    """One panel per action, after a pooled one when there are several."""
+    fig, axes, _ = _grid(n_actions + 1 if n_actions > 1 else 1, 4.2, 3.4)
+    return fig, axes
 
 
 def _panel_data(table, x: np.ndarray):
@@ -304,15 +310,10 @@ def worlds_figure(audits: dict[str, dict], metric: str = "balanced_accuracy"):
     names = list(audits)
     n_actions = len(audits[names[0]]["actions"])
     rungs = [r for r in audits[names[0]]["actions"][0]["rungs"]]
-    cols = min(4, n_actions)
-    rows = -(-n_actions // cols)
-    fig, axes = _figure((3.4 * cols, 3.0 * rows), rows, cols, squeeze=False, sharey=True)
-    axes = axes.ravel()
-    for ax in axes[n_actions:]:
-        ax.set_visible(False)
+    fig, axes, cols = _grid(n_actions, 3.4, 3.0)
     width = 0.8 / len(names)
     colours = ["tab:grey", "tab:green", "tab:blue", "tab:orange"]
-    for a, ax in enumerate(axes[:n_actions]):
+    for a, ax in enumerate(axes):
         for w, name in enumerate(names):
             e = audits[name]["actions"][a]
             vals = [e["rungs"][r][metric] if r in e["rungs"] else np.nan for r in rungs]

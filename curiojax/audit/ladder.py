@@ -152,6 +152,12 @@ def run_audit(ds, learn, physics: ph.PhysicsConfig | None, config: AuditConfig =
     if physics is not None and ds.test is not None and config.repeat_poses > 0:
         repeat = repeatability(ds, physics, config.repeat_poses, config.shift, config.turn_deg, k_repeat)
     angles = list(ds.actions_deg) if ds.actions_deg is not None else [None] * n_actions
+    # per action, both rooms' episodes (A, n_train + n_test): the labels, first kinds and travels
+    both = ds.train is not None and ds.train.first_kind is not None
+    y_both = np.concatenate([ds.y_train, ds.y_test], 1)
+    kinds = np.concatenate([ds.train.first_kind, ds.test.first_kind], 1) if both else None
+    travels = np.concatenate([ds.train.first_travel, ds.test.first_travel], 1) \
+        if both and ds.train.first_travel is not None and ds.test.first_travel is not None else None
     out = []
     for a in actions:
         y, y_test = ds.y_train[a], ds.y_test[a]
@@ -162,12 +168,9 @@ def run_audit(ds, learn, physics: ph.PhysicsConfig | None, config: AuditConfig =
                            "probe": scores.scores(y_test, probe[a])}}
         if oracle is not None:
             entry["rungs"]["oracle"] = scores.scores(y_test, np.where(oracle[a], 1.0, -1.0))
-        if ds.train is not None and ds.train.first_kind is not None:
-            kind = np.concatenate([ds.train.first_kind[a], ds.test.first_kind[a]])
-            y_all = np.concatenate([y, y_test])
-            travel = None if ds.train.first_travel is None or ds.test.first_travel is None else \
-                np.concatenate([ds.train.first_travel[a], ds.test.first_travel[a]])
-            entry["per_kind"] = {name: _kind_rates(y_all, kind == c, None if c < 0 else travel, goal)
+        if kinds is not None:
+            entry["per_kind"] = {name: _kind_rates(y_both[a], kinds[a] == c, None if c < 0 or travels is None
+                                                   else travels[a], goal)
                                  for c, name in list(enumerate(KIND_NAMES)) + [(-1, "none")]}
         if contact is not None:
             entry["per_kind_contact"] = contact[a]
