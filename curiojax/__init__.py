@@ -10,8 +10,8 @@ from curiojax.learner import SVMConfig, fit_online
 from curiojax.perception import Observations, PerceptionConfig, make_perceive_batch, perceive
 from curiojax.relief import relieff
 from curiojax.scanner import ScannerConfig, cast_rays, scan, scan_raw
-from curiojax.scene import (RobotConfig, Scene, SceneConfig, load_scene, place_robot, random_pose,
-                            random_scene, save_scene)
+from curiojax.scene import RobotConfig, Scene, SceneConfig, place_robot, random_pose, random_scene
+from curiojax.scene_json import load_scene, save_scene
 
 __all__ = [
     "Cell", "ConfigError", "FeatureConfig", "GridConfig", "LearnData", "Observations", "PerceptionConfig", "RobotConfig",

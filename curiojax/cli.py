@@ -45,15 +45,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--channel", type=int, default=2, help="feature channel to draw (0..38; 2 = mean range)")
     p.add_argument("--out", help="PNG picture to write")
     p.add_argument("--save", help="npz file for the raw ranges, ray origins and directions")
+    p.add_argument("--allow-overlap", action="store_true",
+                   help="with --scene: scan from a pose whose footprint overlaps an object or a wall (else refused)")
     p.set_defaults(func=_command("scan"))
 
-    p = sub.add_parser("label", help="traversability labels of the seven actions, simulated with MJX")
+    p = sub.add_parser("label", help="traversability labels of the seven actions, simulated in MuJoCo")
     p.add_argument("--scene", help="JSON scene file (see README); prints the labels as JSON on stdout")
     p.add_argument("--pose", type=float, nargs=3, metavar=("X", "Y", "YAW"), help="robot pose: m, m, rad")
     p.add_argument("--seed", type=int, default=0, help="random room and pose (ignored with --scene)")
     p.add_argument("--slots", type=int, nargs=3, default=None, metavar=("BOXES", "SPHERES", "CYLINDERS"),
                    help="objects simulated per action: the nearest to its path of each kind (default 4 4 6)")
     p.add_argument("--out", help="PNG picture of the seven simulated paths")
+    p.add_argument("--engine", type=_engine, choices=("auto", "c", "mjx", "warp"), default="auto",
+                   help="who steps the physics: C mj_step, MJX or MuJoCo Warp; auto (default): C on a CPU, "
+                        "else MJX, as [data] engine")
+    p.add_argument("--allow-overlap", action="store_true",
+                   help="with --scene: simulate from a pose whose footprint overlaps an object or a wall")
     p.set_defaults(func=_command("label"))
 
     p = sub.add_parser("bench", help="benchmarks; JSON goes under results/bench/")
@@ -63,9 +70,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tag", default=None, help="suffix of the JSON file name (default: cpu or gpu; scale: <platform>-<N>dev)")
     p.add_argument("--batches", type=int, nargs="+", default=None,
                    help="physics: the batch sizes to time (default 256 4096 16384 on a GPU, 64 on a CPU)")
-    p.add_argument("--engine", "--impl", dest="engine", nargs="+", type=_engine, choices=("mjx", "warp"),
+    p.add_argument("--engine", "--impl", dest="engine", nargs="+", type=_engine, choices=("mjx", "warp", "c"),
                    default=None, help="physics: the MJX engines timed side by side on the same episodes "
-                                      "(default mjx; warp needs warp-lang; --impl and 'jax' are older spellings)")
+                                      "(default mjx; warp needs warp-lang; --impl and 'jax' are older spellings); "
+                                      "c: the CPU data engine, old and new, in both worlds (with mjx: MJX-JAX's "
+                                      "labels of the same episodes too)")
     p.set_defaults(func=_command("bench"))
 
     p = sub.add_parser("run", help="a sweep file end to end: data, sweep, report (keys: sweeps/README.md)")

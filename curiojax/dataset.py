@@ -30,7 +30,7 @@ key                            shape        dtype, meaning (units)
 format                         ()           str "curiojax-dataset/1"
 config_json, config_hash       ()           str: `dataclasses.asdict(DataConfig)` as JSON; `config_hash`
 labeller                       ()           str: the engine, "mjx" (physics.make_labeller) or "c"
-                                            (physics.ReferencePool), or the injected function
+                                            (physics.RolloutEngine), or the injected function
 versions_json, device          ()           str: package versions; the device that built it
 actions_deg                    (A,)         float32 turn of each action (deg, counter-clockwise)
 expected, success_fraction     ()           float32 free-drive displacement (m); label threshold (1)
@@ -78,7 +78,6 @@ import dataclasses
 import functools
 import hashlib
 import json
-import math
 import sys
 import time
 import zipfile
@@ -92,10 +91,12 @@ from jax.sharding import PartitionSpec as P
 from curiojax.errors import ConfigError, check
 from curiojax import physics as ph
 from curiojax import shard
+from curiojax.datafile import check_learn_arrays, read_npz
 from curiojax.featurize import N_DIST
 from curiojax.grid import LearnData
 from curiojax.io import device_label, package_versions, savez_atomic
 from curiojax.perception import PerceptionConfig, perceive
+from curiojax.progress import task as progress_task
 from curiojax.scene import KIND_NAMES, Scene, SceneConfig, random_scene
 from curiojax.spec import key, validate
 
@@ -121,9 +122,10 @@ class DataConfig:
     batch: poses per jitted step (memory/speed; it is in the hash, as XLA may round differently at another
     batch size). engine: who steps the physics: "mjx" (inside the jitted step, on the device), "warp"
     (the same through MuJoCo Warp, `physics.PhysicsConfig.engine` "warp": needs warp-lang), "c"
-    (MuJoCo's C `mj_step` on the host's cores, `physics.ReferencePool`, the same model) or "auto" (resolved at construction: "c" when JAX's default backend is the
-    CPU, else "mjx"); the resolved engine is in the hash. physics: the labels (`physics.PhysicsConfig`);
-    engine "mjx" and "warp" set physics.engine ("c" steps the model of the physics.engine given).
+    (MuJoCo's C `mj_step` through `mujoco.rollout` on the host's threads, `physics.RolloutEngine`, on
+    the model of engine "warp": primitive cylinders) or "auto" (resolved at construction: "c" when JAX's
+    default backend is the CPU, else "mjx"); the resolved engine is in the hash. physics: the labels
+    (`physics.PhysicsConfig`); engine "mjx" and "warp" set physics.engine.
     density: objects per m² (sets objects from room_size). wall_margin, turn_clearance: how the robot is
     set down (`scene.RobotConfig`). rolling_mass, blocking_mass: per-kind masses (`PhysicsConfig`). These
     world knobs change the robot's and the physics' values only where set (not 0 / None).
@@ -312,7 +314,7 @@ def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, 
                 batch_seconds: list | None = None) -> dict:
     """Runs batches until `need` unflagged poses exist among the first MAX_DRAW_FACTOR * need draws.
     Returns the split's host arrays (batch rows concatenated, in draw order). pool: the
-    `physics.ReferencePool` that labels the episodes of engine "c". batch_seconds: gets the wall time
+    `physics.RolloutEngine` that labels the episodes of engine "c". batch_seconds: gets the wall time
     from the split's start to each batch's rows being on the host."""
     b = cfg.batch
     max_draws = MAX_DRAW_FACTOR * need
@@ -322,46 +324,46 @@ def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, 
     pending = []  # dispatched, not yet fetched: the device runs batch k + 1 while the host reads batch k
     t0 = time.perf_counter()
     done = False
-    while not done:
-        # Dispatch another batch only if it may be needed even if every pending pose is kept.
-        while (len(pending) < 2 and start < max_draws and n_kept + b * len(pending) < need):
-            pending.append((start, step(scene, key, jnp.int32(start), table)))
-            start += b
-        if not pending:
-            break
-        first, out = pending.pop(0)
-        host = shard.to_host({k: v for k, v in out.items() if k != "feats"})
-        if "episodes" in host:
-            host.update(_label_row(pool.outcomes(host.pop("episodes"))))
-        if not host["exact"].all():  # a histogram value not k / P: keep the float32 values as they are
-            host["hist"] = np.asarray(out["feats"]).reshape(*host["dist"].shape[:2], -1)[..., N_DIST:]
-        del out
-        if host["traversable"].shape[1:] != (n_actions,):
-            raise DatasetError(f"the labeller gave outcomes of shape {host['traversable'].shape[1:]}, "
-                               f"expected ({n_actions},), one per action of physics.angles_deg")
-        index = first + np.arange(b)
-        bad = host["flagged"].any(axis=1)
-        take_kept = ~bad & (index < max_draws)
-        take_kept &= np.cumsum(take_kept) <= need - n_kept
-        last = np.flatnonzero(take_kept)[-1] if take_kept.any() else -1
-        if n_kept + take_kept.sum() >= need:
-            done = True
-            upto = last + 1  # draws after the last kept pose are not examined: the counts do not
-        else:                # depend on the batch size
-            upto = int(np.sum(index < max_draws))
-        take_rej = bad & (np.arange(b) < upto)
-        host["draw_index"] = index.astype(np.int32)
-        kept.append({k: v[take_kept] for k, v in host.items()})
-        rejected.append({"poses": host["poses"][take_rej], "actions": host["flagged"][take_rej],
-                         "index": host["draw_index"][take_rej]})
-        n_kept += int(take_kept.sum())
-        n_rejected += int(take_rej.sum())
-        if batch_seconds is not None:
-            batch_seconds.append(time.perf_counter() - t0)
-        if progress:
-            batches = len(kept) + math.ceil(max(need - n_kept, 0) / b)
-            print(f"data: {name} batch {len(kept)}/{batches}: {n_kept}/{need} poses kept, "
-                  f"{n_rejected} rejected (flagged), {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+    bar = progress_task(f"data: {name}", need, unit="pose") if progress else contextlib.nullcontext()
+    with bar as shown:
+        while not done:
+            # Dispatch another batch only if it may be needed even if every pending pose is kept.
+            while (len(pending) < 2 and start < max_draws and n_kept + b * len(pending) < need):
+                pending.append((start, step(scene, key, jnp.int32(start), table)))
+                start += b
+            if not pending:
+                break
+            first, out = pending.pop(0)
+            host = shard.to_host({k: v for k, v in out.items() if k != "feats"})
+            if "episodes" in host:
+                host.update(_label_row(pool.outcomes(host.pop("episodes"))))
+            if not host["exact"].all():  # a histogram value not k / P: keep the float32 values as they are
+                host["hist"] = np.asarray(out["feats"]).reshape(*host["dist"].shape[:2], -1)[..., N_DIST:]
+            del out
+            if host["traversable"].shape[1:] != (n_actions,):
+                raise DatasetError(f"the labeller gave outcomes of shape {host['traversable'].shape[1:]}, "
+                                   f"expected ({n_actions},), one per action of physics.angles_deg")
+            index = first + np.arange(b)
+            bad = host["flagged"].any(axis=1)
+            take_kept = ~bad & (index < max_draws)
+            take_kept &= np.cumsum(take_kept) <= need - n_kept
+            last = np.flatnonzero(take_kept)[-1] if take_kept.any() else -1
+            if n_kept + take_kept.sum() >= need:
+                done = True
+                upto = last + 1  # draws after the last kept pose are not examined: the counts do not
+            else:                # depend on the batch size
+                upto = int(np.sum(index < max_draws))
+            take_rej = bad & (np.arange(b) < upto)
+            host["draw_index"] = index.astype(np.int32)
+            kept.append({k: v[take_kept] for k, v in host.items()})
+            rejected.append({"poses": host["poses"][take_rej], "actions": host["flagged"][take_rej],
+                             "index": host["draw_index"][take_rej]})
+            n_kept += int(take_kept.sum())
+            n_rejected += int(take_rej.sum())
+            if batch_seconds is not None:
+                batch_seconds.append(time.perf_counter() - t0)
+            if shown is not None:
+                shown.update(int(take_kept.sum()), note=f"batch {len(kept)}, {n_rejected} rejected (flagged)")
     if n_kept < need:
         raise DatasetError(
             f"{name}: only {n_kept} of {need} poses got unflagged physics labels in {max_draws} draws "
@@ -421,7 +423,7 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
     arrays = {}
     has_kind = None
     on_host = labeller is None and cfg.engine == "c"
-    with ph.ReferencePool(cfg.physics) if on_host else contextlib.nullcontext() as pool:
+    with ph.RolloutEngine(cfg.physics) if on_host else contextlib.nullcontext() as pool:
         rows_of = {}
         for name, need in zip(SPLITS, (cfg.train_poses, cfg.test_poses)):
             scene = _draw_room(room_keys[name], cfg.perception.scene)
@@ -539,12 +541,12 @@ def decode_features(dist: np.ndarray, hist: np.ndarray, table: np.ndarray) -> np
     return np.concatenate([dist.astype(np.float32), values], axis=-1).reshape(len(dist), -1)
 
 
-def _split(f, s: str) -> SplitInfo:
+def _split(f: dict, s: str) -> SplitInfo:
     scene = Scene(kind=f[f"{s}_scene_kind"].astype(np.int32), size=f[f"{s}_scene_size"], xy=f[f"{s}_scene_xy"],
                   yaw=f[f"{s}_scene_yaw"], valid=f[f"{s}_scene_valid"], room_size=f[f"{s}_scene_room_size"],
                   wall_height=f[f"{s}_scene_wall_height"])
-    kind = f[f"{s}_first_kind"].astype(np.int32) if f"{s}_first_kind" in f.files else None
-    travel = f[f"{s}_first_travel"] if f"{s}_first_travel" in f.files else None
+    kind = f[f"{s}_first_kind"].astype(np.int32) if f"{s}_first_kind" in f else None
+    travel = f[f"{s}_first_travel"] if f"{s}_first_travel" in f else None
     return SplitInfo(poses=f[f"{s}_poses"], present=f[f"{s}_present"], displacement=f[f"{s}_displacement"],
                      contact=f[f"{s}_contact"], first_kind=kind, first_travel=travel, draw_index=f[f"{s}_draw_index"],
                      uncertified_rays=f[f"{s}_uncertified_rays"], inexact_rays=f[f"{s}_inexact_rays"],
@@ -554,31 +556,29 @@ def _split(f, s: str) -> SplitInfo:
 
 def load_dataset(path: str | Path) -> Dataset:
     """Reads a file of `build_dataset` (module docstring) or a user's plain npz of X_train, y_train,
-    X_test, y_test. Raises DatasetError (one line) for a missing or unreadable file or missing arrays."""
+    X_test, y_test (checked by `datafile.check_learn_arrays`). Raises DatasetError (one line) for a
+    missing, damaged or unreadable file or missing arrays."""
     path = Path(path)
     try:
-        f = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile) as e:
-        raise DatasetError(f"dataset {path} could not be read as npz: {e}") from None
-    with f:
-        if "format" in f.files:
-            fmt = str(f["format"])
-            check(fmt == FORMAT, "dataset format", f"{FORMAT!r} (rebuild the dataset)", fmt)
-            table = f["hist_table"]
-            X = {s: decode_features(f[f"{s}_dist"], f[f"{s}_hist"], table) for s in SPLITS}
-            y = {s: f[f"{s}_y"].astype(np.int32) for s in SPLITS}
-            return Dataset(X_train=X["train"], y_train=y["train"], X_test=X["test"], y_test=y["test"],
-                           train=_split(f, "train"), test=_split(f, "test"),
-                           actions_deg=tuple(float(a) for a in f["actions_deg"]),
-                           config=json.loads(str(f["config_json"])), config_hash=str(f["config_hash"]),
-                           labeller=str(f["labeller"]), path=path)
-        missing = [k for k in ("X_train", "y_train", "X_test", "y_test") if k not in f.files]
-        if missing:
-            raise DatasetError(f"dataset {path} must hold arrays X_train, y_train, X_test, y_test "
-                               f"(missing: {', '.join(missing)})")
-        data = LearnData.create(f["X_train"], f["y_train"], f["X_test"], f["y_test"])  # checks shapes, labels
-        return Dataset(X_train=np.asarray(data.X_train), y_train=np.asarray(data.y_train),
-                       X_test=np.asarray(data.X_test), y_test=np.asarray(data.y_test), path=path)
+        f = read_npz(path, "dataset")
+        if "format" not in f:
+            data = check_learn_arrays(f, path)
+            return Dataset(X_train=np.asarray(data.X_train), y_train=np.asarray(data.y_train),
+                           X_test=np.asarray(data.X_test), y_test=np.asarray(data.y_test), path=path)
+        fmt = str(f["format"])
+        check(fmt == FORMAT, "dataset format", f"{FORMAT!r} (rebuild the dataset)", fmt)
+        table = f["hist_table"]
+        X = {s: decode_features(f[f"{s}_dist"], f[f"{s}_hist"], table) for s in SPLITS}
+        y = {s: f[f"{s}_y"].astype(np.int32) for s in SPLITS}
+        return Dataset(X_train=X["train"], y_train=y["train"], X_test=X["test"], y_test=y["test"],
+                       train=_split(f, "train"), test=_split(f, "test"),
+                       actions_deg=tuple(float(a) for a in f["actions_deg"]),
+                       config=json.loads(str(f["config_json"])), config_hash=str(f["config_hash"]),
+                       labeller=str(f["labeller"]), path=path)
+    except KeyError as e:
+        raise DatasetError(f"dataset {path} has no array {e} (damaged or of another version; rebuild it)") from None
+    except ConfigError as e:
+        raise DatasetError(str(e)) from None
 
 
 # ----------------------------------------------------------------------------------------------

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from curiojax.errors import ConfigError
+
 # The packages whose versions a results folder records (meta.json).
 PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax", "matplotlib", "curiojax")
 
@@ -39,6 +41,41 @@ def _atomic(path: str | Path, write) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path.absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_file_destination(path: str | Path, field: str) -> Path:
+    """Refuse (ConfigError), before any work, a file destination that cannot be written: a folder, a
+    path under a regular file, or one in a folder this user cannot write."""
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{field} {path} is a folder; give a file name")
+    _check_folder_reachable(path.parent, path, field)
+    return path
+
+
+def check_folder_destination(path: str | Path, field: str) -> Path:
+    """Refuse (ConfigError), before any work, an output folder that is a regular file, lies under one or
+    cannot be written by this user."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{field} {path} is a file, not a folder")
+    _check_folder_reachable(path, path, field)
+    return path
+
+
+def _check_folder_reachable(folder: Path, path: Path, field: str) -> None:
+    base = _nearest_existing(folder)
+    if not base.is_dir():
+        raise ConfigError(f"{field} {path} lies under {base}, which is a file, not a folder")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise ConfigError(f"{field} {path}: the folder {base} is not writable")
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:

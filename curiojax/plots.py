@@ -54,7 +54,8 @@ def draw_room(ax, scene: sc.Scene, pose=None, robot: sc.RobotConfig = sc.RobotCo
         ax.add_patch(_rect(pose[:2], robot.length / 2, robot.width / 2, pose[2], "0.3", mp))
         origin = np.asarray(sensor_origin(jnp.asarray(pose), scanner))
         a0 = math.degrees(pose[2]) - scanner.fov_deg / 2
-        wedge = ax.add_patch(mp.Wedge(origin[:2], fov_radius, a0, a0 + scanner.fov_deg, color="gold", alpha=0.25))
+        wedge = ax.add_patch(mp.Wedge(origin[:2], fov_radius, a0, a0 + scanner.fov_deg, color="gold", alpha=0.25,
+                                         zorder=0))   # under the objects: their colours stay true
         wedge.set_clip_path(room_patch)
         ax.arrow(pose[0], pose[1], 0.3 * math.cos(pose[2]), 0.3 * math.sin(pose[2]), width=0.02, color="k")
     handles = [mp.Patch(color=c, label=n) for c, n in zip(KIND_COLOURS, sc.KIND_NAMES)]

@@ -20,16 +20,12 @@ Every object rests on the floor. A pose is (x, y, yaw) with yaw 0 facing +x.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from curiojax.errors import ConfigError, check
-from curiojax.io import write_text_atomic
+from curiojax.errors import check
 
 BOX, SPHERE, CYLINDER, LYING_CYLINDER = 0, 1, 2, 3
 KIND_NAMES = ("box", "sphere", "upright cylinder", "lying cylinder")
@@ -289,80 +285,6 @@ def random_pose(key: jax.Array, scene: Scene, robot: RobotConfig = RobotConfig()
     ok = jax.vmap(lambda p: footprint_clear(scene, p, robot, wall_clearance=walls))(cands)
     first = jnp.where(jnp.any(ok), jnp.argmax(ok), t - 1)
     return cands[first], ok[first]
-
-
-# ----------------------------------------------------------------------------------------------
-# JSON scene format
-
-_JSON_KINDS = {"box": BOX, "sphere": SPHERE, "cylinder": CYLINDER}
-
-
-def scene_from_dict(data: dict, n_slots: int | None = None, wall_height: float = 1.0) -> Scene:
-    """Builds a Scene from the JSON scene format (see README). `n_slots` pads to a fixed size (default:
-    the number of objects, at least 1)."""
-    try:
-        room = float(data["room"]["size"])
-        objects = list(data.get("objects", []))
-    except (KeyError, TypeError, ValueError) as e:
-        raise ConfigError(f"scene must have room.size (a number, m) and an objects list ({e})") from None
-    check(room > 0, "room.size", "a positive number of metres", room)
-    # At least one (empty) slot: an empty room keeps the object arrays' shapes non-degenerate.
-    n = max(len(objects), 1) if n_slots is None else n_slots
-    check(n >= max(len(objects), 1), "n_slots", f"at least max(1, {len(objects)}), the objects of the scene", n)
-    kind = np.zeros(n, np.int32)
-    size = np.full((n, 3), 0.1, np.float32)
-    xy = np.zeros((n, 2), np.float32)
-    yaw = np.zeros(n, np.float32)
-    valid = np.zeros(n, bool)
-    for i, obj in enumerate(objects):
-        where = f"objects[{i}]"
-        name = obj.get("kind")
-        check(name in _JSON_KINDS, f"{where}.kind", "one of box, sphere, cylinder", name)
-        s = [float(v) for v in obj.get("size", [])]
-        want = {"box": 3, "sphere": 1, "cylinder": 2}[name]
-        check(len(s) == want and all(v > 0 for v in s), f"{where}.size", f"{want} positive numbers (m)", s)
-        p = [float(v) for v in obj.get("xy", [])]
-        check(len(p) == 2, f"{where}.xy", "2 numbers (m)", p)
-        kind[i] = _JSON_KINDS[name]
-        if name == "cylinder" and obj.get("lying", False):
-            kind[i] = LYING_CYLINDER
-        size[i] = s if name == "box" else ([s[0]] * 3 if name == "sphere" else [s[0], s[0], s[1]])
-        xy[i] = p
-        yaw[i] = float(obj.get("yaw", 0.0))
-        valid[i] = True
-    return Scene(kind=jnp.asarray(kind), size=jnp.asarray(size), xy=jnp.asarray(xy), yaw=jnp.asarray(yaw),
-                 valid=jnp.asarray(valid), room_size=jnp.float32(room), wall_height=jnp.float32(wall_height))
-
-
-def scene_to_dict(scene: Scene) -> dict:
-    """The JSON scene format of one (unbatched) Scene; invalid slots are left out."""
-    s = jax.tree.map(np.asarray, scene)
-    objects = []
-    for i in np.flatnonzero(s.valid):
-        k, size = int(s.kind[i]), [round(float(v), 6) for v in s.size[i]]
-        xy = [round(float(v), 6) for v in s.xy[i]]
-        if k == BOX:
-            objects.append({"kind": "box", "size": size, "xy": xy, "yaw": round(float(s.yaw[i]), 6)})
-        elif k == SPHERE:
-            objects.append({"kind": "sphere", "size": size[:1], "xy": xy})
-        else:
-            objects.append({"kind": "cylinder", "size": [size[0], size[2]], "xy": xy,
-                            "yaw": round(float(s.yaw[i]), 6), "lying": k == LYING_CYLINDER})
-    return {"room": {"size": round(float(s.room_size), 6)}, "objects": objects}
-
-
-def load_scene(path: str | Path, n_slots: int | None = None) -> Scene:
-    """Reads a JSON scene file (see `scene_from_dict`)."""
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise ConfigError(f"scene file {path} could not be read as JSON: {e}") from None
-    return scene_from_dict(data, n_slots)
-
-
-def save_scene(scene: Scene, path: str | Path) -> None:
-    """Writes one Scene as a JSON scene file, atomically."""
-    write_text_atomic(path, json.dumps(scene_to_dict(scene), indent=1))
 
 
 def clear_footprint(scene: Scene, pose: jax.Array, robot: RobotConfig = RobotConfig()) -> Scene:

@@ -16,8 +16,9 @@ Resume. The grid is run a part at a time, a part being one or more actions (`par
 on a CPU, all on an accelerator, unless learn.part_actions says); an action's results do not depend
 on the other actions of its part beyond float rounding, and every part uses the same key, so every
 action sees the same orderings, as in one `run_grid` on all actions. A finished part is stored under
-parts/ keyed by the hash of the [learn] table and the data's identity.
-A rerun skips every part that is already there, so an interrupted run resumes at the first unfinished
+parts/ keyed by the hash of the [learn] table and the data's identity, with a record of what it is and
+a checksum (`curiojax.parts`); a part that fails a check is reported and recomputed, never used.
+A rerun skips every part that is already there and sound, so an interrupted run resumes at the first unfinished
 action, and the tables are built from the parts alone: the same whether or not the run was
 interrupted, and the same for the same configuration, data and seed. A results folder holding another
 configuration's hash is refused rather than mixed.
@@ -42,9 +43,10 @@ import numpy as np
 
 from curiojax.errors import ConfigError
 from curiojax import config as cf
-from curiojax import grid, learner, scores
+from curiojax import datafile, grid, learner, parts as part_files, scores
 from curiojax.grid import LearnData, run_grid
-from curiojax.io import device_info, package_versions, savez_atomic, write_text_atomic
+from curiojax.io import device_info, package_versions, write_text_atomic
+from curiojax.progress import task as progress_task
 
 METRICS = ("accuracy", "balanced_accuracy", "auc")   # test scores of every model (`curiojax.scores`)
 RESULT_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "checkpoint") + METRICS + (
@@ -52,7 +54,6 @@ RESULT_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "checkpoin
 CURVE_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "interactions") + METRICS + ("reached",)
 CEILING_COLUMNS = ("action",) + METRICS + ("train_accuracy", "features", "candidates", "converged", "majority")
 _PART_FIELDS = METRICS + ("reached", "consumed", "interactions", "candidates", "selected")
-CEILING_FIELDS = METRICS + ("train_accuracy", "converged", "features", "decision")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,14 +104,15 @@ def check_out_dir(out_dir: str | Path, run_hash: str) -> None:
 
 def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: jax.Array | None = None, *,
               data_id: str | None = None, label_stats: dict | None = None, timings: dict | None = None,
-              log: Callable[[str], None] | None = _stderr) -> SweepRun:
+              log: Callable[[str], None] | None = _stderr, progress: bool = True) -> SweepRun:
     """Run (or resume) the sweep of `cfg.learn` on `data` and write the results folder `out_dir`.
 
     data: A actions (the axis of y). key: the grid's PRNG key (default: key(learn.seed)); every action
     uses it, so every action sees the same orderings. data_id: the data's identity for the parts' hash
     (default: a hash of the arrays). label_stats: written as label_stats.json. timings: extra entries
-    for meta.json (e.g. the data step's seconds). Raises ConfigError, before writing anything, when the
-    configuration does not fit the data or the folder holds another configuration.
+    for meta.json (e.g. the data step's seconds). log: where damaged parts are reported. progress: the
+    parts' progress on stderr (`curiojax.progress`). Raises ConfigError, before writing anything, when
+    the configuration does not fit the data or the folder holds another configuration.
     """
     t_start = time.perf_counter()
     log = log or (lambda msg: None)
@@ -135,40 +137,13 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
     write_text_atomic(out / "config.toml", cfg.text)
     write_text_atomic(out / "config.json", json.dumps(dict(hash=run_hash, data_id=data_id, config=cfg.to_dict()),
                                                       indent=1) + "\n")
-    parts, seconds, computed, reused = {}, {}, [], []
     size = part_size(learn, len(actions))
-    for chunk in (actions[i:i + size] for i in range(0, len(actions), size)):
-        name = f"action{chunk[0]}" if len(chunk) == 1 else "actions" + "_".join(map(str, chunk))
-        path = out / "parts" / f"{run_hash}-{name}.npz"
-        part = _load_part(path, run_hash)
-        if part is None:
-            t0 = time.perf_counter()
-            res = jax.block_until_ready(run_grid(_action_data(data, chunk), gcfg, key))
-            part = {f: np.asarray(getattr(res, f)) for f in _PART_FIELDS}
-            part["seconds"] = np.float64(time.perf_counter() - t0)
-            savez_atomic(path, hash=np.str_(run_hash), **part)
-            computed.append(name)
-            log(f"{name}: {len(gcfg.cells)} cells x {gcfg.orderings} orderings in {float(part['seconds']):.1f} s")
-        else:
-            reused.append(name)
-        for i, a in enumerate(chunk):
-            parts[a] = {f: part[f][i] for f in _PART_FIELDS}
-        seconds[name] = float(part["seconds"])
-
-    ceiling = None
-    if learn.ceiling:
-        path = out / "parts" / f"{run_hash}-ceiling.npz"
-        ceiling = _load_part(path, run_hash, CEILING_FIELDS)
-        if ceiling is None:
-            t0 = time.perf_counter()
-            ceiling = batch_ceiling(data, actions, gcfg.n_select, learn.neighbours, learn.svm(), gcfg.scaling)
-            ceiling["seconds"] = np.float64(time.perf_counter() - t0)
-            savez_atomic(path, hash=np.str_(run_hash), **ceiling)
-            computed.append("ceiling")
-            log(f"ceiling: batch SVM on all {n} candidates in {float(ceiling['seconds']):.1f} s")
-        else:
-            reused.append("ceiling")
-        seconds["ceiling"] = float(ceiling["seconds"])
+    chunks = [actions[i:i + size] for i in range(0, len(actions), size)]
+    with progress_task("sweep", len(chunks) + bool(learn.ceiling), unit="part", show=progress) as bar:
+        done = _run_parts(chunks, data, gcfg, learn, key, out, run_hash, log, bar)
+    parts, seconds, computed, reused, ceiling = done.parts, done.seconds, done.computed, done.reused, done.ceiling
+    if reused and log:
+        log(f"sweep: {len(reused)} finished part{'s' if len(reused) > 1 else ''} reused ({', '.join(reused)})")
 
     results, curves = tables(parts, gcfg.cells, gcfg.score_at, gcfg.checkpoints)
     write_text_atomic(out / "results.csv", results)
@@ -189,6 +164,65 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
                           checkpoints=list(gcfg.checkpoints)))
     write_text_atomic(out / "meta.json", json.dumps(meta, indent=1, default=_json_default) + "\n")
     return SweepRun(out, run_hash, tuple(computed), tuple(reused))
+
+
+@dataclasses.dataclass(frozen=True)
+class _PartsDone:
+    """The parts of a run: parts {action: grid arrays}, ceiling (arrays or None), seconds {name: s}, and
+    the names computed now and reused."""
+
+    parts: dict
+    ceiling: dict | None
+    seconds: dict
+    computed: list
+    reused: list
+
+
+def _run_parts(chunks, data: LearnData, gcfg: grid.GridConfig, learn: cf.LearnConfig, key, out: Path, run_hash: str,
+               log, bar) -> _PartsDone:
+    """Every grid part (one per chunk of actions) and the ceiling (when learn.ceiling), each reused when a
+    sound part is stored, else computed and stored."""
+    n, d = data.X_train.shape
+    parts, seconds, computed, reused = {}, {}, [], []
+    for chunk in chunks:
+        name = f"action{chunk[0]}" if len(chunk) == 1 else "actions" + "_".join(map(str, chunk))
+        path = out / "parts" / f"{run_hash}-{name}.npz"
+        spec = part_files.grid_spec(run_hash, chunk, gcfg.orderings, len(gcfg.cells), len(gcfg.score_at),
+                                    len(gcfg.bootstrap_sizes), gcfg.n_select, n, d)
+        part = _reuse(path, spec, log)
+        if part is None:
+            t0 = time.perf_counter()
+            res = jax.block_until_ready(run_grid(_action_data(data, chunk), gcfg, key))
+            part = {f: np.asarray(getattr(res, f)) for f in _PART_FIELDS}
+            part["seconds"] = np.float64(time.perf_counter() - t0)
+            part_files.save(path, spec, part)
+            computed.append(name)
+            bar.update(1, f"{name}: {len(gcfg.cells)} cells x {gcfg.orderings} orderings in "
+                          f"{float(part['seconds']):.1f} s")
+        else:
+            reused.append(name)
+            bar.skip(1)   # the ETA counts the parts left to compute
+        for i, a in enumerate(chunk):
+            parts[a] = {f: part[f][i] for f in _PART_FIELDS}
+        seconds[name] = float(part["seconds"])
+    if not learn.ceiling:
+        return _PartsDone(parts, None, seconds, computed, reused)
+    actions = tuple(a for chunk in chunks for a in chunk)
+    path = out / "parts" / f"{run_hash}-ceiling.npz"
+    spec = part_files.ceiling_spec(run_hash, actions, gcfg.n_select, int(data.X_test.shape[0]))
+    ceiling = _reuse(path, spec, log)
+    if ceiling is None:
+        t0 = time.perf_counter()
+        ceiling = batch_ceiling(data, actions, gcfg.n_select, learn.neighbours, learn.svm(), gcfg.scaling)
+        ceiling["seconds"] = np.float64(time.perf_counter() - t0)
+        part_files.save(path, spec, ceiling)
+        computed.append("ceiling")
+        bar.update(1, f"ceiling: batch SVM on all {n} candidates in {float(ceiling['seconds']):.1f} s")
+    else:
+        reused.append("ceiling")
+        bar.skip(1)
+    seconds["ceiling"] = float(ceiling["seconds"])
+    return _PartsDone(parts, ceiling, seconds, computed, reused)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -237,61 +271,13 @@ def sweep_data(cfg: cf.SweepConfig, out_dir: str | Path, cache_dir: str | Path =
 
 
 def user_data(cfg: cf.SweepConfig, path: str | Path, out_dir: str | Path) -> Prepared:
-    """A user's npz (see `load_user_npz`); [data] is ignored."""
+    """A user's npz (`datafile.load_learn_npz`); [data] is ignored."""
     t0 = time.perf_counter()
-    data = load_user_npz(path)
+    data = datafile.load_learn_npz(path)
     cf.check_fits(cfg.learn, int(data.X_train.shape[0]), int(data.y_train.shape[0]), str(path))
     data_id = f"file:{file_fingerprint(path)}"
     check_out_dir(out_dir, cf.learn_hash(cfg, data_id))
     return Prepared(data, data_id, None, time.perf_counter() - t0)
-
-
-USER_ARRAYS = ("X_train", "y_train", "X_test", "y_test")
-
-
-def load_user_npz(path: str | Path) -> LearnData:
-    """A user's dataset: an npz with X_train (n, d) and X_test (n_test, d) real numbers, y_train (n,) and
-    y_test (n_test,) labels in {0, 1} (1 = traversable; (A, n) and (A, n_test) for A actions also
-    work). No pickles. Every problem is a one-line ConfigError naming the array."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such file")
-    try:
-        z = np.load(path, allow_pickle=False)
-    except Exception as e:  # not an npy/npz at all
-        raise ConfigError(f"{path} is not an npz file ({' '.join(str(e).split())})") from None
-    if not hasattr(z, "files"):
-        raise ConfigError(f"{path} is a single .npy array; an npz with {', '.join(USER_ARRAYS)} is needed")
-    with z:
-        missing = [k for k in USER_ARRAYS if k not in z.files]
-        if missing:
-            raise ConfigError(f"{path} has no array {missing[0]} (needs {', '.join(USER_ARRAYS)}; it has "
-                              f"{', '.join(z.files) or 'none'})")
-        try:
-            arr = {k: z[k] for k in USER_ARRAYS}
-        except ValueError as e:  # an object array, which would need a pickle
-            raise ConfigError(f"{path} holds an array that is not plain numbers ({' '.join(str(e).split())})") from None
-    X, Xt, y, yt = arr["X_train"], arr["X_test"], arr["y_train"], arr["y_test"]
-    for name, a in (("X_train", X), ("X_test", Xt)):
-        _user_check(a.dtype.kind in "fiu", path, name, "real numbers", a.dtype)
-    _user_check(X.ndim == 2 and X.shape[0] >= 2 and X.shape[1] >= 1, path, "X_train", "of shape (n >= 2, d)", X.shape)
-    _user_check(Xt.ndim == 2 and Xt.shape[0] >= 1 and Xt.shape[1] == X.shape[1], path, "X_test",
-                f"of shape (n_test, {X.shape[1]})", Xt.shape)
-    _user_check(y.shape[-1:] == (X.shape[0],) and y.ndim in (1, 2), path, "y_train", f"of shape ({X.shape[0]},)",
-                y.shape)
-    _user_check(yt.shape[-1:] == (Xt.shape[0],) and yt.shape[:-1] == y.shape[:-1], path, "y_test",
-                f"of shape {y.shape[:-1] + (Xt.shape[0],)}", yt.shape)
-    for name, a in (("y_train", y), ("y_test", yt)):
-        ok = a.dtype.kind in "biuf" and bool(np.isin(a, (0, 1)).all())
-        _user_check(ok, path, name, "labels in {0, 1}", np.unique(a)[:5].tolist() if a.dtype.kind in "biuf" else a.dtype)
-    for name, a in (("X_train", X), ("X_test", Xt)):
-        _user_check(bool(np.isfinite(a).all()), path, name, "finite", "NaN or inf values")
-    return LearnData.create(X, y.astype(np.int32), Xt, yt.astype(np.int32))
-
-
-def _user_check(cond: bool, path: Path, name: str, allowed: str, value) -> None:
-    if not cond:
-        raise ConfigError(f"{path}: {name} must be {allowed} (got {value})")
 
 
 def _json_default(x):
@@ -318,18 +304,12 @@ def _action_data(data: LearnData, actions: tuple[int, ...]) -> LearnData:
     return LearnData(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx])
 
 
-def _load_part(path: Path, run_hash: str, fields: tuple[str, ...] = _PART_FIELDS) -> dict | None:
-    """A finished part, or None when it is absent, unreadable, of another hash or without one of
-    `fields` (written by an older version; then it is redone)."""
-    if not path.exists():
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if str(z["hash"]) != run_hash or not set(fields) <= set(z.files):
-                return None
-            return {k: z[k] for k in z.files if k != "hash"}
-    except (OSError, ValueError, KeyError):
-        return None
+def _reuse(path: Path, spec: part_files.PartSpec, log) -> dict | None:
+    """A finished part that proves itself (`curiojax.parts`), or None: absent, or damaged and reported."""
+    part, why = part_files.load(path, spec)
+    if why is not None:
+        log(f"parts/{path.name} is damaged ({why}); recomputing it")
+    return part
 
 
 def format_tau(t: float) -> str:

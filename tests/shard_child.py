@@ -16,7 +16,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from curiojax import cli  # noqa: E402
 from curiojax import dataset as D  # noqa: E402
 from curiojax.grid import GridConfig, Cell, run_grid  # noqa: E402
-from curiojax.sweep import load_user_npz  # noqa: E402
+from curiojax.datafile import load_learn_npz  # noqa: E402
 from test_dataset import TINY, fake_labeller  # noqa: E402
 
 
@@ -24,7 +24,7 @@ def main() -> int:
     npz, toml, out, cache = sys.argv[1:5]
     devices = jax.devices()
     assert cli.main(["sweep", toml, "--dataset", npz, "--out", out]) == 0
-    data = load_user_npz(npz)
+    data = load_learn_npz(npz)
     cfg = GridConfig(cells=(Cell("curious", 10, 0.5), Cell("lasvm", 20, math.inf)), orderings=5,
                      n_select=20, checkpoints=(30, 60), curve_every=30, orderings_per_chunk=2)
     one = run_grid(data, cfg, jax.random.key(1), devices=devices[:1])

@@ -12,3 +12,17 @@ def test_bench_learn_quick_writes_its_json(tmp_path):
     assert {"platform", "device_kind", "device_count", "host_cpus"} <= set(out["device"])
     assert out["jax"]["candidates_per_s"] > 0 and out["sklearn_loop"]["measured"]
     assert out["sizes"]["orderings"] == 2 and out["speedup_vs_sklearn_loop"] > 0
+
+
+def test_bench_physics_c_times_old_and_new_engines_on_the_same_episodes(tmp_path):
+    """`bench physics --engine c`: both worlds, today's XML pool, the rollout engine and the bare loop on
+    the same episodes; the rollout engine's labels equal the same model's per-episode XML labels."""
+    from curiojax.benchmarks import c_engine
+    assert c_engine.run(str(tmp_path), quick=True, tag="t", episodes=14) == 0
+    out = json.loads((tmp_path / "physics-c-t.json").read_text())
+    assert set(out["worlds"]) == {"paper", "learnable"} and out["episodes"] == 14
+    for row in out["worlds"].values():
+        for k in ("today_xml_pool", "rollout_1_thread", "bare_mj_step_1_thread"):
+            assert row[k]["env_steps_per_s"] > 0
+        same = row["agreement"]["with_xml_same_model"]
+        assert same["compared"] >= 10 and same["label_agreement"] >= 0.9

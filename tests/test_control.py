@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from curiojax.errors import ConfigError
 from curiojax import control as C
 from curiojax import dataset as D
 from curiojax import physics as ph
@@ -290,11 +291,11 @@ def test_classifiers_decide_and_round_trip(tmp_path):
     for name in ("index", "mean", "std", "w", "b"):
         np.testing.assert_array_equal(getattr(back, name), getattr(clf, name))
     assert info2["n_features"] == d and info2["tau"] == 0.5
-    with pytest.raises(sc.ConfigError, match="classifiers"):
+    with pytest.raises(ConfigError, match="classifiers"):
         C.load_classifiers(tmp_path / "missing")
-    with pytest.raises(sc.ConfigError, match="policy"):
+    with pytest.raises(ConfigError, match="policy"):
         C.make_wander(CFG, "random")
-    with pytest.raises(sc.ConfigError, match="steps"):
+    with pytest.raises(ConfigError, match="steps"):
         C.WanderConfig(steps=0)
 
 

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from curiojax.errors import ConfigError
 from curiojax import dataset as D
 from curiojax import physics as ph
 from curiojax import scene as sc
@@ -64,9 +65,9 @@ def fake_path(tmp_path_factory):
 def test_config_checks_and_hash():
     for field, value in (("train_poses", 1), ("test_poses", 0), ("objects", 0), ("room_size", 0.5),
                          ("batch", 0), ("seed", -1), ("objects", 2.5), ("train_poses", True)):
-        with pytest.raises(sc.ConfigError, match=f"^{field} must be"):
+        with pytest.raises(ConfigError, match=f"^{field} must be"):
             D.DataConfig(**{field: value})
-    with pytest.raises(sc.ConfigError, match="^physics must be"):
+    with pytest.raises(ConfigError, match="^physics must be"):
         D.DataConfig(physics={"slots": [1, 0, 0]})
     cfg = D.DataConfig(objects=12, room_size=2)
     assert cfg.perception.scene.n_objects == 12 and cfg.perception.scene.room_size == 2.0
@@ -181,7 +182,7 @@ def test_too_many_flagged_fails_cleanly(tmp_path, capsys):
         D.build_dataset(cfg, tmp_path, progress=True, labeller=fake_labeller)
     assert list(tmp_path.iterdir()) == []  # nothing half-written
     err = capsys.readouterr().err
-    assert "data: train batch 3/" in err and "0/6 poses kept, 12 rejected" in err
+    assert "data: train: 0/6 poses (0%), batch 3, 12 rejected (flagged)" in err
 
 
 def test_plain_user_file_and_bad_files(tmp_path):
@@ -195,9 +196,9 @@ def test_plain_user_file_and_bad_files(tmp_path):
     assert stats["per_kind"] == {"available": False} and stats["flagged"] is None
     assert stats["traversable_rate"] == [0.625]
     np.savez(tmp_path / "half.npz", X_train=np.zeros((5, 4)))
-    with pytest.raises(D.DatasetError, match="missing: y_train, X_test, y_test"):
+    with pytest.raises(D.DatasetError, match="has no array y_train .needs X_train, y_train, X_test, y_test; it has X_train"):
         D.load_dataset(tmp_path / "half.npz")
-    with pytest.raises(D.DatasetError, match="could not be read"):
+    with pytest.raises(D.DatasetError, match="absent.npz: no such file"):
         D.load_dataset(tmp_path / "absent.npz")
 
 
@@ -213,7 +214,7 @@ def test_real_physics_end_to_end_mjx_and_c_engines(tmp_path, capsys):
     cfg = D.DataConfig(train_poses=3, test_poses=2, objects=10, room_size=3.0, batch=3, physics=small_physics(),
                        engine="mjx")
     path = D.build_dataset(cfg, tmp_path, progress=True)
-    assert "data: train batch 1/" in capsys.readouterr().err
+    assert "data: train: 3/3 poses (100%), batch 1, 0 rejected (flagged)" in capsys.readouterr().err
     ds = D.load_dataset(path)
     assert ds.labeller == "mjx" and ds.X_train.shape == (3, 35100) and ds.y_train.shape == (A, 3)
     c_path = D.build_dataset(dataclasses.replace(cfg, engine="c"), tmp_path, progress=False)
@@ -248,7 +249,7 @@ def test_real_physics_end_to_end_mjx_and_c_engines(tmp_path, capsys):
 
 def test_engine_is_checked_and_resolved():
     assert D.DataConfig(train_poses=2, test_poses=1).engine == ("c" if jax.default_backend() == "cpu" else "mjx")
-    with pytest.raises(sc.ConfigError, match="engine must be one of auto, mjx, warp, c"):
+    with pytest.raises(ConfigError, match="engine must be one of auto, mjx, warp, c"):
         D.DataConfig(engine="gpu")
     from curiojax import config
     assert config.ENGINES == D.ENGINES

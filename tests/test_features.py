@@ -9,6 +9,7 @@ import pytest
 from curiojax import featurize as ft
 from curiojax import scanner as sn
 from curiojax import scene as sc
+from curiojax import scene_json
 
 CFG = sn.ScannerConfig(noise=0.0)
 MOUNT_Z = 0.5
@@ -31,7 +32,7 @@ def unit(e_deg, a_deg):
 
 
 def features_of(objects, room, pose=(0.0, 0.0, 0.0)):
-    scene = sc.scene_from_dict({"room": {"size": room}, "objects": objects})
+    scene = scene_json.scene_from_dict({"room": {"size": room}, "objects": objects})
     image = jax.jit(sn.scan, static_argnums=3)(scene, jnp.asarray(pose, jnp.float32), jax.random.PRNGKey(0), CFG)
     return np.asarray(jax.jit(ft.features, static_argnums=(1, 2))(image, CFG, ft.FeatureConfig())).reshape(30, 30, 39)
 
@@ -129,7 +130,7 @@ def test_normals_at_a_depth_edge_come_from_the_pixels_surface():
     """Where the view jumps from the far wall onto the top of a near box, one-sided tangents keep each
     pixel's own surface: wall normals (-x) above the jump, the box top's (+z) below it."""
     box = {"kind": "box", "size": [0.3, 2.0, 0.4], "xy": [1.0, 0.0], "yaw": 0.0}
-    scene = sc.scene_from_dict({"room": {"size": 3.0}, "objects": [box]})
+    scene = scene_json.scene_from_dict({"room": {"size": 3.0}, "objects": [box]})
     image = sn.scan(scene, jnp.zeros(3), jax.random.PRNGKey(0), CFG)
     n, valid = ft.normals(image, CFG)
     col = 180

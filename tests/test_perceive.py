@@ -10,6 +10,7 @@ from curiojax import featurize as ft
 from curiojax import perception as pc
 from curiojax import scanner as sn
 from curiojax import scene as sc
+from curiojax import scene_json
 from curiojax.mjcf import reference_ranges
 
 SMALL = pc.PerceptionConfig(scene=sc.SceneConfig(n_objects=30),
@@ -53,7 +54,7 @@ def test_cli_saves_raw_scan_that_mujoco_confirms(tmp_path):
     data = np.load(tmp_path / "raw.npz", allow_pickle=False)
     assert data["ranges"].shape == (720, 720) and data["origins"].shape == (720, 720, 3)
     assert data["dirs"].shape == (720, 720, 3) and float(data["max_range"]) == 8.0
-    scene = sc.load_scene(scene_file)
+    scene = scene_json.load_scene(scene_file)
     ref = reference_ranges(scene, data["origins"][0, 0].astype(np.float64), data["dirs"].astype(np.float64), 8.0)
     assert np.abs(ref - data["ranges"]).max() < 1e-3
     assert (tmp_path / "pic.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,6 +1,7 @@
 """Physics labels: canonical one-object scenes (MJX), MJX against C mj_step, K nearest objects against
 all, flags. One MJX compile (one slot per kind) serves the whole module; the rest is C MuJoCo."""
 import dataclasses
+import json
 import math
 
 import jax
@@ -8,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from curiojax.errors import ConfigError
 from curiojax import physics as ph
 from curiojax import scene as sc
 
@@ -51,15 +53,8 @@ CASES = [
 ]
 
 
-@pytest.fixture(scope="module", params=ph.ENGINES)
-def mjx_outcomes(request):
-    """(config, episodes, outcomes) of every canonical case, for each MJX engine: "mjx", and
-    "warp" (MuJoCo Warp, its own model without mesh twins; skipped without warp-lang)."""
-    if request.param == "warp":
-        pytest.importorskip("warp")
-    cfg = dataclasses.replace(CFG, engine=request.param)
-    n = len(CASES) + 3
-    simulate = jax.jit(jax.vmap(ph.make_simulator(cfg, worlds=n if request.param == "warp" else None)))
+def canonical_batch() -> ph.Episode:
+    """The canonical cases' episodes, then a wall ahead (3 m and 2 m rooms) and an overlap."""
     eps = [ph.make_episode(s, POSE, jnp.float32(math.radians(a)), CFG) for _, s, a, _ in CASES]
     wall = ph.make_episode(one_object(sc.SPHERE, [.1] * 3, 0.05, 0.0, 1.2), jnp.array([1.0, 0.0, 0.0]),
                            jnp.float32(0.0), CFG)  # 0.275 m from the +x wall, object off the path
@@ -68,7 +63,24 @@ def mjx_outcomes(request):
     wall_small = ph.make_episode(small, jnp.array([0.5, 0.0, 0.0]), jnp.float32(0.0), CFG)  # 2 m room: wall 0.275 m ahead
     # an object left overlapping the robot: the contact starts 0.1 m deep and must be flagged
     overlap = ph.make_episode(one_object(sc.BOX, [.3, .3, .3], -0.35), POSE, jnp.float32(0.0), CFG)
-    batch = jax.tree.map(lambda *a: jnp.stack(a), *eps, wall, overlap, wall_small)
+    return jax.tree.map(lambda *a: jnp.stack(a), *eps, wall, overlap, wall_small)
+
+
+@pytest.fixture(scope="module", params=ph.ENGINES + ("c",))
+def mjx_outcomes(request):
+    """(config, episodes, outcomes) of every canonical case, for each engine: "mjx", "warp" (MuJoCo
+    Warp, its own model without mesh twins; skipped without warp-lang) and "c" (the C rollouts of
+    `physics.RolloutEngine`, on Warp's model; its config here is the model's)."""
+    if request.param == "warp":
+        pytest.importorskip("warp")
+    cfg = ph.rollout_config(CFG) if request.param == "c" else dataclasses.replace(CFG, engine=request.param)
+    n = len(CASES) + 3
+    if request.param == "c":
+        engine = ph.RolloutEngine(CFG, chunk=8)   # several rollouts, the last one short
+        simulate = lambda eps: engine.outcomes(jax.tree.map(np.asarray, eps))   # noqa: E731
+    else:
+        simulate = jax.jit(jax.vmap(ph.make_simulator(cfg, worlds=n if request.param == "warp" else None)))
+    batch = canonical_batch()
     out = jax.tree.map(np.asarray, simulate(batch))
     return cfg, batch, out
 
@@ -151,9 +163,9 @@ def test_k_nearest_objects_give_the_labels_of_all_objects():
 
 
 def test_config_errors():
-    with pytest.raises(sc.ConfigError, match="slots"):
+    with pytest.raises(ConfigError, match="slots"):
         ph.PhysicsConfig(slots=(0, 0, 0))
-    with pytest.raises(sc.ConfigError, match="success_fraction"):
+    with pytest.raises(ConfigError, match="success_fraction"):
         ph.PhysicsConfig(success_fraction=1.5)
 
 
@@ -164,3 +176,42 @@ def test_label_cli_user_errors(tmp_path, capsys):
     assert main(["label", "--scene", str(path)]) == 2
     assert main(["label", "--scene", str(path), "--pose", "2.0", "0", "0"]) == 2
     assert "--pose must be" in capsys.readouterr().err
+
+
+def test_label_cli_c_engine_answers_without_compiling_mjx(tmp_path, capsys):
+    """`label --engine auto` is C on a CPU: a box right ahead blocks the forward action, the wide turns
+    pass it, and the paths picture comes from C's own trace."""
+    from curiojax.cli import main
+    path = tmp_path / "room.json"
+    path.write_text('{"room": {"size": 3.0}, "objects": [{"kind": "box", "size": [0.4, 0.4, 0.4], "xy": [0.55, 0.0]}]}')
+    assert main(["label", "--scene", str(path), "--pose", "0", "0", "0", "--out", str(tmp_path / "p.png")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["engine"] == "c"
+    by_angle = {a["angle_deg"]: a for a in out["actions"]}
+    assert not by_angle[0.0]["traversable"] and by_angle[0.0]["contact"]
+    assert by_angle[60.0]["traversable"] and by_angle[-60.0]["traversable"]
+    assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_c_reference_trace_follows_the_robot():
+    """The C reference's trace (label --out with C) starts at the pose and ends where its outcome puts
+    the robot."""
+    cfg = ph.PhysicsConfig()
+    scene = sc.Scene(kind=jnp.zeros(1, jnp.int32), size=jnp.full((1, 3), 0.2), xy=jnp.array([[1.0, 1.0]]),
+                     yaw=jnp.zeros(1), valid=jnp.ones(1, bool), room_size=jnp.float32(3.0),
+                     wall_height=jnp.float32(1.0))
+    ep = jax.tree.map(np.asarray, ph.make_episode(scene, jnp.array([-0.5, 0.0, 0.3]), jnp.float32(0.0), cfg))
+    out, trace = ph.reference_outcome(ep, cfg, trace_every=1)
+    assert trace.robot_xy.shape == (cfg.n_steps, 2) and trace.object_xy.shape[1:] == (cfg.k_objects, 2)
+    assert np.abs(trace.robot_xy[-1] - out.robot_pose[:2]).max() < 0.02
+    assert np.abs(trace.robot_xy[0] - np.array([-0.5, 0.0])).max() < 0.02
+
+
+def test_rollout_engine_is_deterministic_over_threads_and_chunks():
+    """The same episodes give bitwise the same outcomes on one thread or several, in any chunking: each
+    episode starts from its own full state with a zero warmstart, whichever thread runs it."""
+    eps = jax.tree.map(np.asarray, canonical_batch())
+    with ph.RolloutEngine(CFG, threads=1, chunk=len(eps.turn)) as one, ph.RolloutEngine(CFG, threads=2, chunk=5) as two:
+        a, b = one.outcomes(eps), two.outcomes(eps)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        assert np.array_equal(x, y, equal_nan=True)

@@ -7,8 +7,10 @@ import mujoco
 import numpy as np
 import pytest
 
+from curiojax.errors import ConfigError
 from curiojax import scanner as sn
 from curiojax import scene as sc
+from curiojax import scene_json
 from curiojax.mjcf import reference_ranges, scene_to_mjcf
 
 TOL = 1e-3  # m
@@ -77,7 +79,7 @@ def test_random_rooms_match_mj_ray_on_every_ray(seed):
 
 
 def hand_scene(objects, room=3.0):
-    return sc.scene_from_dict({"room": {"size": room}, "objects": objects})
+    return scene_json.scene_from_dict({"room": {"size": room}, "objects": objects})
 
 
 EDGE_CASES = {
@@ -238,7 +240,7 @@ def test_ray_grid_is_documented_geometry():
 
 
 def test_bad_config_names_the_field():
-    with pytest.raises(sc.ConfigError, match="tile"):
+    with pytest.raises(ConfigError, match="tile"):
         sn.ScannerConfig(tile=7)
-    with pytest.raises(sc.ConfigError, match="noise"):
+    with pytest.raises(ConfigError, match="noise"):
         sn.ScannerConfig(noise=-1.0)

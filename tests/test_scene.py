@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 from curiojax import scene as sc
+from curiojax import scene_json
+from curiojax.errors import ConfigError
 
 EXAMPLE = {"room": {"size": 3.0},
            "objects": [
@@ -91,14 +93,14 @@ def test_place_robot_clears_the_spot_in_a_full_room():
 def test_json_example_loads_exactly_and_round_trips(tmp_path):
     path = tmp_path / "scene.json"
     path.write_text(json.dumps(EXAMPLE))
-    scene = sc.load_scene(path)
+    scene = scene_json.load_scene(path)
     assert list(np.asarray(scene.kind)) == [sc.BOX, sc.SPHERE, sc.LYING_CYLINDER]
     np.testing.assert_allclose(np.asarray(scene.size), [[0.2, 0.3, 0.25], [0.3, 0.3, 0.3], [0.2, 0.2, 0.4]], atol=1e-7)
     np.testing.assert_allclose(np.asarray(sc.centre(scene))[:, 2], [0.125, 0.15, 0.1], atol=1e-7)
     # A lying cylinder's axis (local z) is horizontal along its yaw.
     axis = np.asarray(sc.rotation(scene))[2][:, 2]
     np.testing.assert_allclose(axis, [math.cos(1.2), math.sin(1.2), 0.0], atol=1e-6)
-    sc.save_scene(scene, tmp_path / "again.json")
+    scene_json.save_scene(scene, tmp_path / "again.json")
     again = json.loads((tmp_path / "again.json").read_text())
     assert again["room"] == EXAMPLE["room"]
     for a, b in zip(again["objects"], EXAMPLE["objects"]):
@@ -108,8 +110,8 @@ def test_json_example_loads_exactly_and_round_trips(tmp_path):
 
 def test_random_scene_saves_to_json_and_loads_back(tmp_path):
     scene = random_scene(jax.random.PRNGKey(6), sc.SceneConfig(n_objects=30))
-    sc.save_scene(scene, tmp_path / "r.json")
-    back = sc.load_scene(tmp_path / "r.json")
+    scene_json.save_scene(scene, tmp_path / "r.json")
+    back = scene_json.load_scene(tmp_path / "r.json")
     keep = np.asarray(scene.valid)
     assert int(back.valid.sum()) == keep.sum()
     np.testing.assert_allclose(np.asarray(back.xy), np.asarray(scene.xy)[keep], atol=1e-6)
@@ -123,14 +125,14 @@ def test_random_scene_saves_to_json_and_loads_back(tmp_path):
     ({"objects": []}, "room.size"),
 ])
 def test_bad_scene_files_name_the_field(bad, field):
-    with pytest.raises(sc.ConfigError, match=field.replace("[", r"\[").replace("]", r"\]")):
-        sc.scene_from_dict(bad)
+    with pytest.raises(ConfigError, match=field.replace("[", r"\[").replace("]", r"\]")):
+        scene_json.scene_from_dict(bad)
 
 
 def test_bad_scene_config_names_the_field():
-    with pytest.raises(sc.ConfigError, match="objects"):
+    with pytest.raises(ConfigError, match="objects"):
         sc.SceneConfig(n_objects=-3)
-    with pytest.raises(sc.ConfigError, match="room_size"):
+    with pytest.raises(ConfigError, match="room_size"):
         sc.SceneConfig(room_size=0.2)
 
 
@@ -153,5 +155,5 @@ def test_turn_clearance_clears_the_turning_circle_and_wall_margin_keeps_poses_of
     assert np.asarray(here.valid).sum() < np.asarray(base.valid).sum()   # the circles took more objects
     default = jax.jit(jax.vmap(lambda p: sc.clear_footprint(scene, p)))(base_pose)
     np.testing.assert_array_equal(np.asarray(default.valid), np.asarray(base.valid))
-    with pytest.raises(sc.ConfigError, match="turn_clearance"):
+    with pytest.raises(ConfigError, match="turn_clearance"):
         sc.RobotConfig(turn_clearance=-0.1)

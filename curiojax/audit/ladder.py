@@ -108,7 +108,7 @@ def repeatability(ds, physics: ph.PhysicsConfig, n: int, shift: float, turn_deg:
 
     make = jax.jit(jax.vmap(episodes))
     present = jnp.asarray(info.present[:n])
-    with ph.ReferencePool(physics) as pool:
+    with ph.RolloutEngine(physics) as pool:   # the C engine of the datasets
         base = pool.outcomes(jax.tree.map(np.asarray, make(jnp.asarray(poses), present)))
         pert = pool.outcomes(jax.tree.map(np.asarray, make(jnp.asarray(moved), present)))
     a, b = base.traversable.T, pert.traversable.T                     # (A, n)

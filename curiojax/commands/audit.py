@@ -4,19 +4,18 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import jax
 
 from curiojax import audit, config, plots
 from curiojax import dataset as D
-from curiojax.io import device_info, save_figure, write_text_atomic
+from curiojax.io import check_folder_destination, device_info, save_figure, write_text_atomic
 from curiojax.sweep import data_config
 
 
 def main(args) -> int:
     cfg = config.load(args.config)
-    out = Path(args.out or f"results/audit-{cfg.name}")
+    out = check_folder_destination(args.out or f"results/audit-{cfg.name}", "--out")
     dcfg = data_config(cfg)
     ds = D.load_dataset(args.dataset) if args.dataset else D.load_dataset(D.build_dataset(dcfg, args.cache))
     acfg = audit.AuditConfig(repeat_poses=args.repeat_poses, probe=dataclasses.replace(

@@ -3,10 +3,13 @@ from __future__ import annotations
 
 import importlib
 
+from curiojax.io import check_folder_destination
+
 NAMES = ("scan", "learn", "physics", "scale")
 
 
 def main(args) -> int:
+    check_folder_destination(args.out_dir, "--out-dir")
     module = importlib.import_module(f"curiojax.benchmarks.{args.name}")
     kwargs = dict(out_dir=args.out_dir, quick=args.quick, tag=args.tag)
     if args.name == "physics":

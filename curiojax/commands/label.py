@@ -12,37 +12,66 @@ import numpy as np
 from curiojax import physics as ph
 from curiojax import plots
 from curiojax import scene as sc
+from curiojax import scene_json
 from curiojax.errors import ConfigError, check
-from curiojax.io import save_figure
+from curiojax.io import check_file_destination, save_figure
+
+TRACE_EVERY = 10   # steps between the picture's path samples
+
+
+def resolve_engine(engine: str) -> str:
+    """"auto": C on a CPU (an answer in well under a second, where MJX compiles for minutes), else MJX;
+    as `[data] engine` resolves it."""
+    if engine == "auto":
+        return "c" if jax.default_backend() == "cpu" else "mjx"
+    check(engine != "warp" or ph.warp_installed(), "--engine", f'mjx, c or auto; "warp" needs {ph.WARP_INSTALL}',
+          engine)
+    return engine
+
+
+def _c_engine(eps: ph.Episode, config: ph.PhysicsConfig, trace: bool):
+    """The seven episodes stepped by C MuJoCo as the datasets' engine "c" steps them (numpy)."""
+    with ph.RolloutEngine(config, chunk=len(config.angles_deg)) as engine:
+        result = engine.outcomes(jax.tree.map(np.asarray, eps), TRACE_EVERY if trace else 0)
+    return result if trace else (result, None)
+
+
+def _device_engine(eps: ph.Episode, config: ph.PhysicsConfig, trace: bool):
+    simulate = ph.make_simulator(config, trace_every=TRACE_EVERY if trace else 0)
+    result = jax.jit(jax.vmap(simulate))(eps)
+    out, paths = result if trace else (result, None)
+    return jax.tree.map(np.asarray, out), paths
 
 
 def main(args) -> int:
-    config = ph.PhysicsConfig(slots=tuple(args.slots)) if args.slots else ph.PhysicsConfig()
+    engine = resolve_engine(args.engine)
+    # C steps the model of the MJX engine, as [data] engine = "c" does.
+    config = ph.PhysicsConfig(slots=tuple(args.slots or ph.PhysicsConfig().slots),
+                              engine="warp" if engine == "warp" else "mjx")
+    if args.out:
+        check_file_destination(args.out, "--out")
     if args.scene:
         if args.pose is None:
             raise ConfigError("--pose X Y YAW must be given with --scene")
-        scene = sc.load_scene(args.scene)
+        scene = scene_json.load_scene(args.scene)
+        if not scene_json.check_pose(scene, args.pose, allow_overlap=args.allow_overlap):
+            print("curiojax label: warning: the robot's footprint at this pose overlaps an object or a wall",
+                  file=sys.stderr)
         pose = jnp.asarray(args.pose, jnp.float32)
-        half = float(scene.room_size) / 2
-        check(bool(np.all(np.isfinite(args.pose))) and abs(args.pose[0]) < half and abs(args.pose[1]) < half,
-              "--pose", f"finite, with |x|, |y| < {half} m (inside the room)", args.pose)
     else:
         if args.pose is not None:
             raise ConfigError("--pose needs --scene (a random room draws its own pose)")
         k_room, k_pose = jax.random.split(jax.random.PRNGKey(args.seed))
         pose, scene = sc.place_robot(k_pose, sc.random_scene(k_room, sc.SceneConfig()))
     angles = jnp.deg2rad(jnp.asarray(config.angles_deg, jnp.float32))
-    eps = jax.vmap(ph.make_episode, in_axes=(None, None, 0, None))(scene, pose, angles, config)
-    simulate = ph.make_simulator(config, trace_every=10 if args.out else 0)
-    result = jax.jit(jax.vmap(simulate))(eps)
-    out, trace = result if args.out else (result, None)
-    o = jax.tree.map(np.asarray, out)
+    eps = jax.jit(jax.vmap(ph.make_episode, in_axes=(None, None, 0, None)), static_argnums=3)(scene, pose, angles, config)
+    o, trace = (_c_engine if engine == "c" else _device_engine)(eps, config, bool(args.out))
     actions = [{"angle_deg": float(a), "traversable": bool(o.traversable[i]),
                 "displacement": round(float(o.displacement[i]), 4), "expected": round(config.expected, 4),
                 "flagged": bool(o.flagged[i]), "contact": bool(o.contact[i])}
                for i, a in enumerate(config.angles_deg)]
     print(json.dumps({"actions": actions, "pose": [round(float(v), 6) for v in np.asarray(pose)],
-                      "slots": list(config.slots), "sim_time_s": float(o.sim_time[0]),
+                      "slots": list(config.slots), "engine": engine, "sim_time_s": float(o.sim_time[0]),
                       "success_fraction": config.success_fraction}))
     if args.out:
         save_figure(plots.paths_figure(scene, pose, eps, o, trace, config.angles_deg), args.out)

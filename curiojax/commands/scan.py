@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -9,9 +10,10 @@ import numpy as np
 
 from curiojax import plots
 from curiojax import scene as sc
+from curiojax import scene_json
 from curiojax.errors import ConfigError, check
 from curiojax.featurize import FeatureConfig, features
-from curiojax.io import save_figure, savez_atomic
+from curiojax.io import check_file_destination, save_figure, savez_atomic
 from curiojax.scanner import ScannerConfig, add_noise, downscale, grid_world_directions, scan_raw, sensor_origin
 
 
@@ -22,15 +24,19 @@ def main(args) -> int:
     check(0 <= args.channel < feature_cfg.channels, "--channel", f"in [0, {feature_cfg.channels - 1}]", args.channel)
     if not (args.out or args.save):
         raise ConfigError("--out FILE.png or --save FILE.npz must be given")
+    for field, path in (("--out", args.out), ("--save", args.save)):
+        if path:
+            check_file_destination(path, field)
     key = jax.random.PRNGKey(args.seed)
     k_room, k_pose, k_noise = jax.random.split(key, 3)
     if args.scene:
         if args.pose is None:
             raise ConfigError("--pose X Y YAW must be given with --scene")
-        scene = sc.load_scene(args.scene)
+        scene = scene_json.load_scene(args.scene)
+        if not scene_json.check_pose(scene, args.pose, allow_overlap=args.allow_overlap):
+            print("curiojax scan: warning: the robot's footprint at this pose overlaps an object or a wall",
+                  file=sys.stderr)
         pose = jnp.asarray(args.pose, jnp.float32)
-        if not bool(sc.footprint_clear(scene, pose, clearance=0.0)):
-            print("curiojax scan: warning: the robot's footprint at this pose overlaps an object or a wall")
     else:
         if args.pose is not None:
             raise ConfigError("--pose needs --scene (a random room draws its own pose)")

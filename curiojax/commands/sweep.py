@@ -2,12 +2,16 @@
 from __future__ import annotations
 
 from curiojax import config, report, sweep
+from curiojax.io import check_folder_destination
 
 
 def _sweep_and_report(args, report_too: bool) -> int:
     cfg = config.load(args.config)
     out = args.out or f"results/{cfg.name}"
+    check_folder_destination(out, "--out")
     dataset = getattr(args, "dataset", None)
+    if not dataset:
+        check_folder_destination(args.cache, "--cache")
     prepared = sweep.user_data(cfg, dataset, out) if dataset else sweep.sweep_data(cfg, out, args.cache)
     sweep.run_sweep(cfg, prepared.data, out, data_id=prepared.data_id, label_stats=prepared.label_stats,
                     timings=dict(data_s=prepared.seconds))
@@ -29,12 +33,15 @@ def grid(args) -> int:
 
 def data(args) -> int:
     """Build (or find in the cache) the dataset of [data]; prints its path."""
-    print(sweep.build_data(config.load(args.config), args.cache))
+    cfg = config.load(args.config)
+    check_folder_destination(args.cache, "--cache")
+    print(sweep.build_data(cfg, args.cache))
     return 0
 
 
 def make_report(args) -> int:
     """The figures and report.md of a results folder; prints each file written."""
+    check_folder_destination(args.dir, "results folder")
     for path in report.make_report(args.dir, args.metric):
         print(path)
     return 0

@@ -9,7 +9,6 @@ import json
 import math
 import sys
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -20,7 +19,8 @@ from curiojax import dataset as D
 from curiojax import physics as ph
 from curiojax import plots
 from curiojax.errors import ConfigError, check
-from curiojax.io import device_label, save_figure, savez_atomic, write_text_atomic
+from curiojax.io import check_folder_destination, device_label, save_figure, savez_atomic, write_text_atomic
+from curiojax.progress import task
 
 
 def _world(args) -> dict:
@@ -53,7 +53,7 @@ def _check_classifiers(clf: ctl.Classifiers, info: dict, config: ctl.WanderConfi
 
 
 def main(args) -> int:
-    out = Path(args.out)
+    out = check_folder_destination(args.out, "--out")
     check(args.steps >= 1, "--steps", "an integer >= 1", args.steps)
     check(args.rooms >= 1, "--rooms", "an integer >= 1", args.rooms)
     check(args.train_poses >= 60, "--train-poses", "an integer >= 60 (n_bootstrap is 50)", args.train_poses)
@@ -111,7 +111,9 @@ def main(args) -> int:
                                        repr(config)]).encode())
         for leaf in jax.tree.leaves((curious, plain)):
             h.update(np.ascontiguousarray(leaf).tobytes())
-        result = ctl.compare(config, ctrl, scenes, poses, keys, args.chunk, parts=out / "parts" / h.hexdigest()[:16])
+        with task("wander", len(ctrl) * args.rooms * args.steps, unit="step", interval=30.0):
+            result = ctl.compare(config, ctrl, scenes, poses, keys, args.chunk, parts=out / "parts" / h.hexdigest()[:16],
+                                 progress=True)
         meta["run_s"] = round(time.perf_counter() - t1, 1)
         note = (f"\n{args.rooms} random rooms ({objects} objects, {room_size:g} m), {args.steps} actions "
                 f"each, seed {args.seed}; the same rooms, start poses and step keys for every controller. Curious: "
@@ -129,7 +131,8 @@ def main(args) -> int:
     scenes, poses, keys = ctl.random_rooms(k_rooms, 1, scene_cfg, physics.robot)
     scene, pose, k_run = jax.tree.map(lambda a: a[0], (scenes, poses, keys))
     t1 = time.perf_counter()
-    traj = jax.tree.map(np.asarray, ctl.make_wander(config, "classifier")(curious, scene, pose, k_run))
+    with task("wander", args.steps, unit="step", interval=30.0):
+        traj = jax.tree.map(np.asarray, ctl.make_wander(config, "classifier", progress=True)(curious, scene, pose, k_run))
     meta["run_s"] = round(time.perf_counter() - t1, 1)
     m = ctl.metrics_json(ctl.metrics(jax.tree.map(jnp.asarray, traj), config.n_actions), config.physics.angles_deg)
     write_text_atomic(out / "metrics.json", json.dumps({**m, "meta": meta}, indent=1))

@@ -24,6 +24,7 @@ from curiojax import scene as sc
 from curiojax.control.classifiers import Classifiers
 from curiojax.control.wander import Trajectory, WanderConfig, make_wander, metrics
 from curiojax.io import savez_atomic
+from curiojax.progress import advance
 from curiojax.scene import RobotConfig, Scene
 
 CONTROLLERS = ("curious", "no curiosity, 400", "always forward", "oracle")
@@ -42,12 +43,12 @@ def random_rooms(key: jax.Array, rooms: int, scene_config: sc.SceneConfig = sc.S
 
 
 def run_rooms(config: WanderConfig, policy: str, classifiers: Classifiers | None, scenes: Scene, poses, keys,
-              chunk: int | None = None) -> Trajectory:
+              chunk: int | None = None, progress: bool = False) -> Trajectory:
     """The wander of `policy` in every room (leading axis R), `chunk` rooms at a time (None: all at once),
-    as numpy Trajectory arrays with a leading (R,) axis."""
+    as numpy Trajectory arrays with a leading (R,) axis. progress: see `make_wander`."""
     r = poses.shape[0]
     chunk = r if chunk is None else max(1, min(chunk, r))
-    run = _rooms_runner(config, policy, chunk if config.physics.engine == "warp" else 1)
+    run = _rooms_runner(config, policy, chunk if config.physics.engine == "warp" else 1, progress)
     parts = []
     for s in range(0, r, chunk):
         idx = jnp.arange(s, min(s + chunk, r))
@@ -59,10 +60,10 @@ def run_rooms(config: WanderConfig, policy: str, classifiers: Classifiers | None
 
 
 @functools.lru_cache(maxsize=8)
-def _rooms_runner(config: WanderConfig, policy: str, rooms: int = 1):
+def _rooms_runner(config: WanderConfig, policy: str, rooms: int = 1, progress: bool = False):
     """One compiled, room-vmapped wander per (config, policy, rooms): both learned controllers share one.
     rooms: the rooms run at once, needed by physics engine "warp" only (1 otherwise, one compile for all)."""
-    return jax.jit(jax.vmap(make_wander(config, policy, rooms), in_axes=(None, 0, 0, 0)))
+    return jax.jit(jax.vmap(make_wander(config, policy, rooms, progress), in_axes=(None, 0, 0, 0)))
 
 
 def _stats(v) -> dict:
@@ -72,7 +73,7 @@ def _stats(v) -> dict:
 
 
 def compare(config: WanderConfig, controllers: dict, scenes: Scene, poses, keys, chunk: int | None = None,
-            parts: str | Path | None = None) -> dict:
+            parts: str | Path | None = None, progress: bool = False) -> dict:
     """Runs each controller in the same rooms with the same keys; JSON-ready summary.
 
     controllers: name -> (policy, Classifiers or None). parts: a folder where each controller's trajectories
@@ -88,8 +89,10 @@ def compare(config: WanderConfig, controllers: dict, scenes: Scene, poses, keys,
             with np.load(part) as z:
                 traj = Trajectory(**{f.name: z[f.name] for f in dataclasses.fields(Trajectory)})
             resumed = True
+            if progress:
+                advance("wander", traj.action.size)   # (R, T): the steps this controller did before
         else:
-            traj, resumed = run_rooms(config, policy, clf, scenes, poses, keys, chunk), False
+            traj, resumed = run_rooms(config, policy, clf, scenes, poses, keys, chunk, progress), False
             if part is not None:
                 savez_atomic(part, **{f.name: getattr(traj, f.name) for f in dataclasses.fields(traj)})
         m = jax.tree.map(np.asarray, jax.vmap(lambda t: metrics(t, config.n_actions))(

@@ -64,6 +64,7 @@ from curiojax.control.classifiers import Classifiers
 from curiojax.errors import check
 from curiojax.featurize import features, n_features
 from curiojax.perception import PerceptionConfig
+from curiojax.progress import tick
 from curiojax.scanner import scan
 from curiojax.scene import RobotConfig, Scene, footprint_clear
 
@@ -331,11 +332,13 @@ def _trajectory(steps: Step, end: WanderState, start: Scene) -> Trajectory:
     return Trajectory(**fields, valid=start.valid, kind=start.kind)
 
 
-def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier", rooms: int = 1):
+def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier", rooms: int = 1,
+                progress: bool = False):
     """Returns `wander(classifiers, scene, pose, key) -> Trajectory`, pure and jitted; `jax.vmap` over
     (scene, pose, key) runs many rooms at once (classifiers: None for the "forward" and "oracle"
     policies, or shared with in_axes None). policy: "classifier", "forward" or "oracle" (static).
     rooms: with physics engine "warp", the most rooms vmapped at once (it sizes Warp's contact buffer).
+    progress: every step of every room advances the open `curiojax.progress` task "wander".
     Randomness per step t: fold_in(key, t) split into the scan noise, the tie-break of the priority
     order and the side of a nothing-afforded turn, so runs of different policies with one key share them.
     """
@@ -411,6 +414,8 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
                       displacement=jnp.where(executed, out.displacement, 0.0),
                       distance=jnp.linalg.norm(new.pose[:2] - pose[:2]),
                       pushed=executed & (travel > config.push_threshold))
+        if progress:
+            tick("wander", pose[0])   # pose is batched when rooms are vmapped: one tick per room
         return new, record
 
     @jax.jit

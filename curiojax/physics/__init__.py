@@ -9,7 +9,10 @@ Entry points (m, s, rad; K = sum(PhysicsConfig.slots) object slots, A = len(angl
 * `make_episode(scene, pose (3,), angle (), config) -> Episode`: the K objects nearest the action's path.
 * `make_simulator(config, trace_every, worlds) -> simulate(ep) -> Outcome` (or `(Outcome, Trace)`), pure
   and jit/vmap-able; `make_labeller(config, poses) -> label(scene, pose) -> Outcome (A, ...)`.
-* `reference_outcome(ep, config) -> Outcome`, `ReferencePool`: the same episode in C `mj_step` (numpy).
+* `reference_outcome(ep, config) -> Outcome`, `ReferencePool`: the same episode in C `mj_step` (numpy),
+  compiled from its own XML: the reference.
+* `RolloutEngine(config).outcomes(eps) -> Outcome`: C MuJoCo at its own speed, one compiled template and
+  `mujoco.rollout` over the host's threads: the CPU engine ("c") of the datasets (`physics.rollout`).
 * `drop_flagged(out) -> (Outcome, n_dropped)`: implausible episodes are flagged, never labelled.
 
 Design: one fixed model structure for every episode (`model.episode_mjcf`), compiled once; each episode
@@ -19,7 +22,8 @@ share one step loop (`simulate`); what differs between them is a small backend o
 `PhysicsConfig.engine`. C MuJoCo, compiling each episode's own XML, is the reference both are tested on.
 
 Modules: `config` (PhysicsConfig, Episode, Outcome), `episode` (episodes from scenes), `model` (the MJCF
-model, controls, start state), `simulate` (the device step loop and its backends), `reference` (C).
+model, controls, start state), `simulate` (the device step loop and its backends), `reference` (C,
+per-episode XML), `rollout` (C, one template).
 """
 from curiojax.physics.config import (ENGINES, WARP_INSTALL, Episode, Outcome, PhysicsConfig, kind_group,
                                      slots_for_every_object, warp_installed)
@@ -27,10 +31,11 @@ from curiojax.physics.episode import _quat_of, corridor_distance, make_episode
 from curiojax.physics.model import (MESH_SEGMENTS, PARK_HEIGHT, ROBOT_CLEARANCE, WALL_NAMES, WALL_NORMALS,
                                     controls, episode_mjcf, initial_qpos)
 from curiojax.physics.reference import ReferencePool, cpu_worker, reference_outcome
+from curiojax.physics.rollout import RolloutEngine, rollout_config
 from curiojax.physics.simulate import BACKENDS, MjWarp, MjxJax, Trace, drop_flagged, make_labeller, make_simulator
 
 __all__ = ["BACKENDS", "ENGINES", "MESH_SEGMENTS", "PARK_HEIGHT", "ROBOT_CLEARANCE", "WALL_NAMES", "WALL_NORMALS",
            "WARP_INSTALL", "Episode", "MjWarp", "MjxJax", "Outcome", "PhysicsConfig", "ReferencePool", "Trace",
            "_quat_of", "controls", "corridor_distance", "cpu_worker", "drop_flagged", "episode_mjcf",
            "initial_qpos", "kind_group", "make_episode", "make_labeller", "make_simulator", "reference_outcome",
-           "slots_for_every_object", "warp_installed"]
+           "RolloutEngine", "rollout_config", "slots_for_every_object", "warp_installed"]

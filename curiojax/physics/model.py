@@ -43,6 +43,8 @@ xp=np for the C reference.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -111,14 +113,19 @@ def _template(config: PhysicsConfig) -> Episode:
                    room_size=jnp.float32(3.0))
 
 
-def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) -> str:
+def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig(), contact_sensors: bool = False,
+                 room_size: float | None = None) -> str:
     """MJCF XML of one (unbatched) episode, or of the template (every slot parked, unit meshes) when ep is
     None. The MJX path compiles the template once and writes each episode into its leaves
-    (`make_simulator`); the C reference compiles this XML per episode."""
+    (`make_simulator`); the C reference compiles this XML per episode. contact_sensors: K + 1 contact
+    sensors (found, min dist), robot-slot k for k < K and then all contacts, for C rollouts
+    (`physics.rollout`). room_size: the template's walls (default 3 m)."""
     template = ep is None
     engine = config.engine
     con = lambda bit: _con(bit, engine)
     e = jax.tree.map(np.asarray, _template(config) if template else ep)
+    if template and room_size is not None:
+        e = dataclasses.replace(e, room_size=np.float32(room_size))
     rl, rw, rh = config.robot.length, config.robot.width, config.robot.height
     half = float(e.room_size) / 2
     unit = cylinder_mesh_vertices(MESH_SEGMENTS)
@@ -168,12 +175,17 @@ def episode_mjcf(ep: Episode | None, config: PhysicsConfig = PhysicsConfig()) ->
             + servo("yaw", 20, config.turn_torque))
     custom = "".join(f'<numeric name="{n}" data="{getattr(config, n)}"/>'
                      for n in ("max_geom_pairs", "max_contact_points") if getattr(config, n) > 0 and engine == "mjx")
+    sensors = ""
+    if contact_sensors:
+        touch = "".join(f'<contact name="touch{i}" geom1="robot" geom2="obj{i}" data="found dist" reduce="mindist" '
+                        f'num="1"/>' for i in range(config.k_objects))
+        sensors = f'<sensor>{touch}<contact name="nearest" data="found dist" reduce="mindist" num="1"/></sensor>\n'
     return (f'<mujoco>\n<compiler inertiafromgeom="false"/>\n'
             f'<option timestep="{config.timestep}" solver="Newton" iterations="{config.iterations}" '
             f'ls_iterations="{2 * config.iterations}"/>\n'
             + (f"<custom>{custom}</custom>\n" if custom else "")
             + '<asset>\n' + "\n".join(assets) + "\n</asset>\n<worldbody>\n" + "\n".join(world)
-            + f"\n</worldbody>\n<actuator>{acts}</actuator>\n</mujoco>\n")
+            + f"\n</worldbody>\n<actuator>{acts}</actuator>\n" + sensors + "</mujoco>\n")
 
 
 def controls(ep: Episode, t: jax.Array, config: PhysicsConfig, xp=jnp) -> jax.Array:
