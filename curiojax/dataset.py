@@ -141,9 +141,9 @@ class DataConfig:
     seed: int = key(0, "rooms, poses and scan noise", lo=0, hi=2**31 - 1)
     batch: int = key(256, "poses per jitted data step (speed and memory; in the data hash)", lo=1, hi=65_536)
     engine: str = key("auto", 'who steps the physics: `"mjx"` inside the jitted step on the device, `"warp"` '
-                      'the same through MuJoCo Warp (needs `pip install warp-lang==1.18.0`), `"c"` MuJoCo\'s C '
-                      '`mj_step` on the host\'s cores (same model and checks), `"auto"`: `"c"` when JAX runs on '
-                      'the CPU, else `"mjx"` (the resolved engine is in the data hash)', choices=ENGINES)
+                      'the same through MuJoCo Warp (needs `pip install warp-lang==1.18.0`), `"c"` C MuJoCo on the '
+                      'host\'s cores (`mujoco.rollout` on Warp\'s model, same checks), `"auto"`: `"c"` when JAX '
+                      'runs on the CPU, else `"mjx"` (the resolved engine is in the data hash)', choices=ENGINES)
     density: float | None = key(None, "objects per m² of floor; when set, objects = round(density × room_size²)",
                                 float, lo=0.0, hi=10.0, optional=True, shown="not set: `objects`")
     wall_margin: float = key(0.0, "a further gap (m) the robot keeps from the walls when it is set down",
@@ -297,6 +297,19 @@ def _label_row(out) -> dict:
     return row
 
 
+def _label_on_host(pool, eps: ph.Episode) -> ph.Outcome:
+    """The C engine's outcomes of a batch's episodes (B, A, ...). With several processes (`curiojax
+    --distributed`) each labels its share of the poses and every process gets all of them back."""
+    n_proc = jax.process_count()
+    if n_proc == 1:
+        return pool.outcomes(eps)
+    b = eps.turn.shape[0]
+    per = -(-b // n_proc)
+    mine = np.minimum(np.arange(jax.process_index() * per, (jax.process_index() + 1) * per), b - 1)  # padded
+    out = pool.outcomes(jax.tree.map(lambda x: x[mine], eps))
+    return jax.tree.map(lambda a: shard.gather_rows(a)[:b], out)
+
+
 def _step_for(cfg: DataConfig, labeller, devices=None):
     generic = dataclasses.replace(cfg.perception, scene=SceneConfig())  # the step does not read it
     return _batch_step(generic, cfg.physics, cfg.batch, labeller, cfg.engine, shard.device_list(devices))
@@ -336,7 +349,7 @@ def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, 
             first, out = pending.pop(0)
             host = shard.to_host({k: v for k, v in out.items() if k != "feats"})
             if "episodes" in host:
-                host.update(_label_row(pool.outcomes(host.pop("episodes"))))
+                host.update(_label_row(_label_on_host(pool, host.pop("episodes"))))
             if not host["exact"].all():  # a histogram value not k / P: keep the float32 values as they are
                 host["hist"] = np.asarray(out["feats"]).reshape(*host["dist"].shape[:2], -1)[..., N_DIST:]
             del out

@@ -17,8 +17,11 @@ Open MPI, Cloud TPU):
     srun -N 2 curiojax --distributed run sweeps/dense.toml          # SLURM: found by itself
 
 `jax.devices()` then lists the devices of every host, the mesh spans them all, and `to_host` gathers the
-sharded results onto every process. Each process must run the same command on the same inputs. Only the
-single-host path has been run (one GPU, and 4 CPU devices in the tests); the multi-host one is untested.
+sharded results onto every process. Each process must run the same command on the same inputs. On CPUs
+(gloo collectives, nothing to install) the datasets of engine "c" spread their C labels too: each
+process labels its share of every batch and `gather_rows` hands all of them to every process
+(`tests/test_shard.py` builds one with two processes on one host, equal to the one-process build). The
+GPU multi-host path is untested.
 """
 from __future__ import annotations
 
@@ -51,6 +54,17 @@ def to_host(tree):
         from jax.experimental import multihost_utils
         return jax.tree.map(lambda x: np.asarray(multihost_utils.process_allgather(x, tiled=True)), tree)
     return jax.tree.map(np.asarray, tree)
+
+
+def gather_rows(a: np.ndarray) -> np.ndarray:
+    """Every process's numpy rows (n, ...) stacked in process order (P n, ...), bit for bit: the bytes
+    travel, not the values, so float64 survives JAX's 32-bit default. One process: `a` itself."""
+    if jax.process_count() == 1:
+        return a
+    from jax.experimental import multihost_utils
+    raw = np.ascontiguousarray(a).reshape(a.shape[0], -1).view(np.uint8)
+    out = np.asarray(multihost_utils.process_allgather(raw, tiled=True))
+    return np.ascontiguousarray(out).view(a.dtype).reshape((-1,) + a.shape[1:])
 
 
 def initialize_distributed(**kwargs) -> None:

@@ -193,18 +193,20 @@ def test_label_cli_c_engine_answers_without_compiling_mjx(tmp_path, capsys):
     assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
 
 
-def test_c_reference_trace_follows_the_robot():
-    """The C reference's trace (label --out with C) starts at the pose and ends where its outcome puts
-    the robot."""
+def test_c_engine_trace_follows_the_robot():
+    """The C engine's trace (label --out) starts at the pose and ends where its outcome puts the robot,
+    and the objects it did not touch stay where they were."""
     cfg = ph.PhysicsConfig()
     scene = sc.Scene(kind=jnp.zeros(1, jnp.int32), size=jnp.full((1, 3), 0.2), xy=jnp.array([[1.0, 1.0]]),
                      yaw=jnp.zeros(1), valid=jnp.ones(1, bool), room_size=jnp.float32(3.0),
                      wall_height=jnp.float32(1.0))
-    ep = jax.tree.map(np.asarray, ph.make_episode(scene, jnp.array([-0.5, 0.0, 0.3]), jnp.float32(0.0), cfg))
-    out, trace = ph.reference_outcome(ep, cfg, trace_every=1)
-    assert trace.robot_xy.shape == (cfg.n_steps, 2) and trace.object_xy.shape[1:] == (cfg.k_objects, 2)
-    assert np.abs(trace.robot_xy[-1] - out.robot_pose[:2]).max() < 0.02
-    assert np.abs(trace.robot_xy[0] - np.array([-0.5, 0.0])).max() < 0.02
+    ep = jax.tree.map(lambda x: np.asarray(x)[None], ph.make_episode(scene, jnp.array([-0.5, 0.0, 0.3]), jnp.float32(0.0), cfg))
+    with ph.RolloutEngine(cfg) as engine:
+        out, trace = engine.outcomes(ep, trace_every=1)
+    assert trace.robot_xy.shape == (1, cfg.n_steps, 2) and trace.object_xy.shape[1:] == (cfg.n_steps, cfg.k_objects, 2)
+    assert np.abs(trace.robot_xy[0, -1] - out.robot_pose[0, :2]).max() < 1e-6
+    assert np.abs(trace.robot_xy[0, 0] - np.array([-0.5, 0.0])).max() < 0.01
+    assert not out.contact[0] and np.abs(trace.object_xy[0, -1] - trace.object_xy[0, 0]).max() < 1e-3
 
 
 def test_rollout_engine_is_deterministic_over_threads_and_chunks():

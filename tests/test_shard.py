@@ -32,3 +32,40 @@ def test_four_devices_give_the_one_device_results(tmp_path):
         assert (tmp_path / "out1" / name).read_bytes() == (tmp_path / "out4" / name).read_bytes(), name
     meta = json.loads((tmp_path / "out4" / "meta.json").read_text())
     assert meta["device"]["device_count"] == 4
+
+
+def _dist_config():
+    from curiojax import dataset as D
+    from curiojax import physics as ph
+    return D.DataConfig(train_poses=4, test_poses=2, objects=10, room_size=2.0, batch=4, engine="c",
+                        physics=ph.PhysicsConfig(slots=(1, 1, 1)))
+
+
+DIST = _dist_config()
+
+
+def test_two_processes_build_the_one_process_dataset(tmp_path):
+    """`curiojax --distributed` on one host: two processes (one CPU device each) share every batch's
+    poses and its C labels, and each writes the dataset one process alone writes, byte for byte."""
+    import socket
+    from curiojax import dataset as D
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env.pop("XLA_FLAGS", None)
+    kids = [subprocess.Popen([sys.executable, str(HERE / "dist_child.py"), str(i), "2", str(port),
+                              str(tmp_path / f"cache{i}")], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True) for i in range(2)]
+    outs = [k.communicate(timeout=900) for k in kids]
+    for k, (out, err) in zip(kids, outs):
+        assert k.returncode == 0, err[-3000:]
+    paths = [Path(out.strip().splitlines()[-1]) for out, _ in outs]
+    alone = D.build_dataset(DIST, tmp_path / "alone", progress=False)
+    assert paths[0].name == paths[1].name == alone.name
+    with np.load(alone) as a:
+        for p in paths:
+            with np.load(p) as b:
+                assert sorted(a.files) == sorted(b.files)
+                for key in a.files:
+                    assert a[key].tobytes() == b[key].tobytes(), key

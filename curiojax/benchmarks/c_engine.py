@@ -3,8 +3,9 @@ cores, in both worlds (the paper's, `DataConfig()`; the learnable one, sweeps/le
 
 Timed: today's C engine before this one (`ReferencePool`: each episode compiled from its own XML, mesh
 twins, stepped from Python, one process per core), the rollout engine (`RolloutEngine`: one template,
-`mujoco.rollout` on every core, and on one thread), and the bare `mj_step` loop on the rollout engine's
-own model, one thread, nothing recorded: the floor the rollout engine is held to. Labels: the rollout
+`mujoco.rollout` on every core, and on one thread; and with sleeping off), and the bare `mj_step` loop on
+the rollout engine's own model (sleeping on), one thread, nothing recorded: the floor the rollout engine
+is held to. Labels: the rollout
 engine against today's engine, against the same primitive-cylinder model compiled from each episode's
 XML (`reference_outcome`), and with "mjx" in --engine against MJX-JAX (on a CPU about one episode a
 second). Agreement counts the episodes flagged by neither side. Writes results/bench/physics-c-<tag>.json.
@@ -74,7 +75,7 @@ def bare_loop(physics: ph.PhysicsConfig, eps: ph.Episode) -> float:
     t = ro._Template.compile(cfg, float(eps.room_size[0]))
     m, d = t.model, mujoco.MjData(t.model)
     mass = np.asarray(cfg.kind_mass, np.float64)[eps.kind]
-    inertia = np.asarray(_inertia(eps.kind, eps.half, cfg.object_mass if cfg.uniform_mass else mass))
+    inertia = _inertia(eps.kind, eps.half, cfg.object_mass if cfg.uniform_mass else mass, np)
     park = np.asarray(_park(cfg, np))
     steps = np.arange(cfg.n_steps) * cfg.timestep
     total = 0.0
@@ -119,6 +120,11 @@ def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = N
                 new = engine.outcomes(eps)
                 row[f"rollout_{threads}_thread{'s' if threads > 1 else ''}"] = dict(
                     _rate(n, steps, time.perf_counter() - t0), threads=threads)
+        with ph.RolloutEngine(physics, threads=cores, sleep=False) as engine:
+            engine.outcomes(jax.tree.map(lambda x: x[:1], eps))
+            t0 = time.perf_counter()
+            awake = engine.outcomes(eps)
+            row["rollout_no_sleep"] = dict(_rate(n, steps, time.perf_counter() - t0), threads=cores)
         m_bare = min(n, 56)
         row["bare_mj_step_1_thread"] = dict(_rate(m_bare, steps, bare_loop(physics, jax.tree.map(lambda x: x[:m_bare],
                                                                                                eps))), episodes=m_bare)
@@ -129,7 +135,11 @@ def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = N
         prim = jax.tree.map(lambda *xs: np.stack(xs), *[
             ph.reference_outcome(jax.tree.map(lambda x: x[i], eps), ro.rollout_config(physics)) for i in range(n)])
         row["agreement"] = {"with_today_c": _agreement(new, old), "with_xml_same_model": _agreement(new, prim),
+                            "with_no_sleep": _agreement(new, awake),
                             "today_c_with_xml_same_model": _agreement(old, prim)}
+        row["flagged_share"] = {"rollout": float(np.asarray(new.flagged).mean()),
+                                "rollout_no_sleep": float(np.asarray(awake.flagged).mean()),
+                                "today_c": float(np.asarray(old.flagged).mean())}
         row["traversable_rate"] = {"rollout": float(np.asarray(new.traversable).mean()),
                                    "today_c": float(np.asarray(old.traversable).mean())}
         result["worlds"][name] = row

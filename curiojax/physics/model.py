@@ -82,17 +82,17 @@ def _con(bit: int, engine: str = "mjx") -> str:
     return f'contype="{bit}" conaffinity="{_ROUTING[engine][bit]}"'
 
 
-def _inertia(kind, half, mass):
+def _inertia(kind, half, mass, xp=jnp):
     """(..., 3) principal inertia (kg m^2) about the geom's local axes of objects of `kind` (...) and
     half-sizes `half` (..., 3); mass: one number for all, or (...) per object."""
-    per_axis = mass if np.ndim(mass) == 0 else jnp.asarray(mass)[..., None]
-    box = per_axis / 3 * jnp.stack([half[..., 1] ** 2 + half[..., 2] ** 2, half[..., 0] ** 2 + half[..., 2] ** 2,
+    per_axis = mass if np.ndim(mass) == 0 else xp.asarray(mass)[..., None]
+    box = per_axis / 3 * xp.stack([half[..., 1] ** 2 + half[..., 2] ** 2, half[..., 0] ** 2 + half[..., 2] ** 2,
                                 half[..., 0] ** 2 + half[..., 1] ** 2], -1)
     r, h = half[..., 0], half[..., 2]
-    sphere = jnp.repeat((0.4 * mass * r ** 2)[..., None], 3, -1)
+    sphere = xp.repeat((0.4 * mass * r ** 2)[..., None], 3, -1)
     side = mass * (3 * r ** 2 + 4 * h ** 2) / 12
-    cyl = jnp.stack([side, side, 0.5 * mass * r ** 2], -1)
-    return jnp.where((kind == sc.BOX)[..., None], box, jnp.where((kind == sc.SPHERE)[..., None], sphere, cyl))
+    cyl = xp.stack([side, side, 0.5 * mass * r ** 2], -1)
+    return xp.where((kind == sc.BOX)[..., None], box, xp.where((kind == sc.SPHERE)[..., None], sphere, cyl))
 
 
 def _heading_quat(heading):

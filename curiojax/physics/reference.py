@@ -18,13 +18,12 @@ import numpy as np
 
 from curiojax.physics.config import Episode, Outcome, PhysicsConfig
 from curiojax.physics.model import controls, episode_mjcf, initial_qpos
-from curiojax.physics.simulate import Trace, _final_pose, _first_kind, _too_fast
+from curiojax.physics.simulate import _final_pose, _first_kind, _too_fast
 
 
-def reference_outcome(ep: Episode, config: PhysicsConfig = PhysicsConfig(), trace_every: int = 0):
+def reference_outcome(ep: Episode, config: PhysicsConfig = PhysicsConfig()) -> Outcome:
     """The same episode compiled from `episode_mjcf` and stepped by MuJoCo's C `mj_step` (one episode,
-    numpy in, numpy out). Uses the same flag thresholds, checked at every step. With trace_every > 0
-    returns (Outcome, Trace), the paths sampled every trace_every steps as the device engines do."""
+    numpy in, numpy out). Uses the same flag thresholds, checked at every step."""
     mj = mujoco.MjModel.from_xml_string(episode_mjcf(ep, config))
     d = mujoco.MjData(mj)
     e = jax.tree.map(np.asarray, ep)
@@ -33,14 +32,12 @@ def reference_outcome(ep: Episode, config: PhysicsConfig = PhysicsConfig(), trac
     robot_g = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, "robot")
     obj_g = np.array([mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, f"obj{i}") for i in range(k)])
     obj_b = [mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, f"obj{i}") for i in range(k)]
-    robot_b = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_BODY, "robot")
     z0 = e.pos[:, 2]
     touch_step = np.full(k, n_steps)
     ctrls = controls(e, np.arange(n_steps) * config.timestep, config, np).T
     # The state of every step is recorded and checked at the end, in one vectorised pass.
     qpos_t, qvel_t = np.empty((n_steps, mj.nq)), np.empty((n_steps, mj.nv))
     z_t = np.empty((n_steps, k))
-    robot_xy_t, obj_xy_t = np.empty((n_steps, 2)), np.empty((n_steps, k, 2))
     min_dist = np.inf
     for step in range(n_steps):
         d.ctrl[:] = ctrls[step]
@@ -54,8 +51,6 @@ def reference_outcome(ep: Episode, config: PhysicsConfig = PhysicsConfig(), trac
                 touch_step = np.where(hit & (touch_step == n_steps), step, touch_step)
         qpos_t[step], qvel_t[step] = d.qpos, d.qvel
         z_t[step] = d.xpos[obj_b, 2]
-        if trace_every:
-            robot_xy_t[step], obj_xy_t[step] = d.xpos[robot_b, :2], d.xpos[obj_b, :2]
     bad = bool(min_dist < -config.max_penetration)
     bad |= not (np.all(np.isfinite(qpos_t)) and np.all(np.isfinite(qvel_t)))
     bad |= bool(_too_fast(qvel_t, config, np).any())
@@ -66,15 +61,12 @@ def reference_outcome(ep: Episode, config: PhysicsConfig = PhysicsConfig(), trac
     free = d.qpos[3:].reshape(k, 7)
     first_step = int(touch_step.min())
     first_travel = qpos_t[first_step, 0] if first_step < n_steps else np.nan
-    out = Outcome(traversable=np.bool_(not bad and disp >= config.success_fraction * config.expected),
-                  displacement=np.float64(disp), lateral=np.float64(lat), contact=np.bool_((touch_step < n_steps).any()),
-                  first_kind=np.int32(_first_kind(e, touch_step, n_steps, np)),
-                  first_travel=np.float64(first_travel), flagged=np.bool_(bad),
-                  object_travel=travel, robot_pose=_final_pose(e, d.qpos, np), object_pos=free[:, :3].copy(),
-                  object_quat=free[:, 3:].copy(), sim_time=np.float64(n_steps * config.timestep))
-    if trace_every:
-        return out, Trace(robot_xy=robot_xy_t[::trace_every], object_xy=obj_xy_t[::trace_every])
-    return out
+    return Outcome(traversable=np.bool_(not bad and disp >= config.success_fraction * config.expected),
+                   displacement=np.float64(disp), lateral=np.float64(lat), contact=np.bool_((touch_step < n_steps).any()),
+                   first_kind=np.int32(_first_kind(e, touch_step, n_steps, np)),
+                   first_travel=np.float64(first_travel), flagged=np.bool_(bad),
+                   object_travel=travel, robot_pose=_final_pose(e, d.qpos, np), object_pos=free[:, :3].copy(),
+                   object_quat=free[:, 3:].copy(), sim_time=np.float64(n_steps * config.timestep))
 
 
 def cpu_worker() -> None:

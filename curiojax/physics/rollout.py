@@ -10,12 +10,20 @@ compensation, the robot's frame, the objects' reference poses (qpos0), then `mj_
 the compiler derives from them, so that a copy is the model the episode's own XML compiles to. The
 rollout records the full physics state and the sensors of every step; first touch (a robot-slot contact
 within 1 mm), the flags and the outcome are computed afterwards, the same tests as `reference_outcome`.
+
+Sleeping (`mjENBL_SLEEP`, on unless sleep=False): objects at rest sleep until something touches them,
+so the dozens of resting floor contacts of a full room cost nothing and no longer jitter into implausible
+penetrations (the cause of most flagged episodes). Each episode is rolled out alone from freshly reset
+data, on a pool of threads (mujoco.rollout releases the GIL), because the sleep state is not part of the
+state a rollout sets: outcomes are bitwise the same whatever the threads and the chunking.
 """
 from __future__ import annotations
 
 import copy
 import dataclasses
 import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import mujoco
@@ -48,8 +56,10 @@ class _Template:
     nv: int
 
     @classmethod
-    def compile(cls, config: PhysicsConfig, room_size: float) -> "_Template":
+    def compile(cls, config: PhysicsConfig, room_size: float, sleep: bool = True) -> "_Template":
         m = mujoco.MjModel.from_xml_string(episode_mjcf(None, config, contact_sensors=True, room_size=room_size))
+        if sleep:
+            m.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
         name = lambda kind, n: mujoco.mj_name2id(m, kind, n)
         k = config.k_objects
         return cls(model=m, obj_g=np.array([name(mujoco.mjtObj.mjOBJ_GEOM, f"obj{i}") for i in range(k)]),
@@ -60,24 +70,26 @@ class _Template:
 
 class RolloutEngine:
     """C MuJoCo for batches of episodes through `mujoco.rollout` (see the module docstring). threads:
-    rollout threads (default os.cpu_count()); chunk: episodes per rollout call (memory: about 0.4 MB
-    of recorded state per episode). A context manager, like `ReferencePool`."""
+    worker threads (default os.cpu_count()); chunk: episodes written and recorded at once (memory: about
+    0.45 MB of recorded state per episode); sleep: MuJoCo's sleeping islands. A context manager."""
 
-    def __init__(self, config: PhysicsConfig = PhysicsConfig(), threads: int | None = None, chunk: int = 256):
+    def __init__(self, config: PhysicsConfig = PhysicsConfig(), threads: int | None = None, chunk: int = 256,
+                 sleep: bool = True):
         self.config = rollout_config(config)
+        self.sleep = sleep
         self.threads = max(1, threads or os.cpu_count() or 1)
         self.chunk = max(1, chunk)
         self._templates: dict[float, _Template] = {}
         self._models: dict[float, list[mujoco.MjModel]] = {}
-        self._datas: list[mujoco.MjData] | None = None
+        self._local = threading.local()                  # each worker thread's MjData
+        self._pool = ThreadPoolExecutor(self.threads)    # mujoco.rollout releases the GIL
 
     def _template(self, room_size: float) -> _Template:
         if room_size not in self._templates:
-            t = _Template.compile(self.config, room_size)
+            t = _Template.compile(self.config, room_size, self.sleep)
             self._templates[room_size] = t
             self._models[room_size] = [copy.copy(t.model) for _ in range(self.chunk)]
-            if self._datas is None:
-                self._datas = [mujoco.MjData(t.model) for _ in range(self.threads)]
+            self._scratch = mujoco.MjData(t.model)
         return self._templates[room_size]
 
     def outcomes(self, eps: Episode, trace_every: int = 0):
@@ -107,25 +119,37 @@ class RolloutEngine:
         b, n_steps = e.turn.shape[0], config.n_steps
         models = self._models[room][:b]
         mass = np.asarray(config.kind_mass, np.float64)[e.kind]                               # (b, K)
-        inertia = np.asarray(_inertia(e.kind, e.half, config.object_mass if config.uniform_mass else mass))
+        inertia = _inertia(e.kind, e.half, config.object_mass if config.uniform_mass else mass, np)
         park = np.asarray(_park(config, np))
         qpos = np.stack([np.asarray(initial_qpos(jax.tree.map(lambda x: x[i], e), config, np)) for i in range(b)])
         for i, m in enumerate(models):
-            _write(m, t, jax.tree.map(lambda x: x[i], e), mass[i], inertia[i], park, config, self._datas[0])
+            _write(m, t, jax.tree.map(lambda x: x[i], e), mass[i], inertia[i], park, config, self._scratch)
         state0 = np.zeros((b, mujoco.mj_stateSize(t.model, _FULL)))
         state0[:, 1:1 + t.nq] = qpos
         steps = np.arange(n_steps) * config.timestep
         ctrl = np.stack([np.asarray(controls(jax.tree.map(lambda x: x[i], e), steps, config, np)).T
                          for i in range(b)])                                                 # (b, T, 3)
-        # warmstart zeros, as a fresh MjData: results independent of which thread ran an episode
-        state, sensors = mj_rollout.rollout(models, self._datas, state0, ctrl, nstep=n_steps,
-                                            initial_warmstart=np.zeros((b, t.nv)))
+        state = np.empty((b, n_steps, state0.shape[1]))
+        sensors = np.empty((b, n_steps, t.model.nsensordata))
+
+        def one(i: int) -> None:
+            # Every episode from freshly reset data (warmstart zero, every body awake): what mj_setState
+            # leaves out (the sleep state) never carries over, whichever thread ran what before.
+            data = getattr(self._local, "data", None)
+            if data is None:
+                data = self._local.data = mujoco.MjData(t.model)
+            mujoco.mj_resetData(models[i], data)
+            mj_rollout.rollout(models[i], data, state0[i:i + 1], ctrl[i:i + 1], nstep=n_steps,
+                               initial_warmstart=np.zeros((1, t.nv)), state=state[i:i + 1],
+                               sensordata=sensors[i:i + 1])
+
+        list(self._pool.map(one, range(b)))
         return _outcomes(e, state, sensors, t, config, trace_every)
 
     def close(self) -> None:
+        self._pool.shutdown()
         self._models.clear()
         self._templates.clear()
-        self._datas = None
 
     def __enter__(self) -> "RolloutEngine":
         return self
