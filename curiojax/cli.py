@@ -75,6 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
                                       "(default mjx; warp needs warp-lang; --impl and 'jax' are older spellings); "
                                       "c: the CPU data engine, old and new, in both worlds (with mjx: MJX-JAX's "
                                       "labels of the same episodes too)")
+    p.add_argument("--pool", type=int, nargs="+", default=None,
+                   help="learn: the pool sizes n to time (time and peak memory per n, each in its own process)")
+    p.add_argument("--max-gb", type=float, default=16.0,
+                   help="learn --pool: skip an n whose memory estimate exceeds this (GB)")
     p.set_defaults(func=_command("bench"))
 
     p = sub.add_parser("run", help="a sweep file end to end: data, sweep, report (keys: sweeps/README.md)")

@@ -26,3 +26,14 @@ def test_bench_physics_c_times_old_and_new_engines_on_the_same_episodes(tmp_path
             assert row[k]["env_steps_per_s"] > 0
         same = row["agreement"]["with_xml_same_model"]
         assert same["compared"] >= 10 and same["label_agreement"] >= 0.9
+
+
+def test_bench_learn_pool_measures_each_size_in_its_own_process(tmp_path):
+    """`bench learn --pool`: time and peak memory per pool size, each n in a child process; an n whose
+    memory estimate exceeds --max-gb is reported as not run, not attempted."""
+    assert cli.main(["bench", "learn", "--pool", "300", "200000", "--max-gb", "4", "--out-dir", str(tmp_path),
+                     "--tag", "t"]) == 0
+    out = json.loads((tmp_path / "learn-pool-t.json").read_text())
+    small, big = out["rows"]
+    assert small["run"] and small["n"] == 300 and small["warm_s"] > 0 and small["peak_rss_gb"] > 0.05
+    assert not big["run"] and big["estimate_gb"] > 4 and "max-gb" in big["reason"]

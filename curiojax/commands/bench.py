@@ -14,4 +14,7 @@ def main(args) -> int:
     kwargs = dict(out_dir=args.out_dir, quick=args.quick, tag=args.tag)
     if args.name == "physics":
         kwargs.update(batches=args.batches, engines=args.engine)
+    if args.name == "learn" and args.pool:
+        from curiojax.benchmarks import learn_pool
+        return learn_pool.run(args.pool, args.out_dir, args.tag, max_gb=args.max_gb)
     return module.run(**kwargs)
