@@ -271,9 +271,16 @@ def sweep_data(cfg: cf.SweepConfig, out_dir: str | Path, cache_dir: str | Path =
 
 
 def user_data(cfg: cf.SweepConfig, path: str | Path, out_dir: str | Path) -> Prepared:
-    """A user's npz (`datafile.load_learn_npz`); [data] is ignored."""
+    """A user's npz (`datafile.check_learn_arrays`) or a dataset file of `curiojax data` (any cache, any
+    version of the code that shares its format: `dataset.load_dataset`); [data] is ignored."""
     t0 = time.perf_counter()
-    data = datafile.load_learn_npz(path)
+    arrays = datafile.read_npz(path, "dataset")
+    if "format" in arrays:
+        from curiojax import dataset  # lazy: pulls in the physics
+        data = dataset.load_dataset(path).learn_data()
+    else:
+        data = datafile.check_learn_arrays(arrays, path)
+    del arrays
     cf.check_fits(cfg.learn, int(data.X_train.shape[0]), int(data.y_train.shape[0]), str(path))
     data_id = f"file:{file_fingerprint(path)}"
     check_out_dir(out_dir, cf.learn_hash(cfg, data_id))

@@ -253,3 +253,15 @@ def test_engine_is_checked_and_resolved():
         D.DataConfig(engine="gpu")
     from curiojax import config
     assert config.ENGINES == D.ENGINES
+
+
+def test_a_built_dataset_file_is_a_sweep_dataset_too(fake_path, tmp_path):
+    """`curiojax sweep --dataset` takes a `curiojax data` file as well as a plain X/y npz: the same arrays
+    as `load_dataset` decodes, keyed by the file's bytes."""
+    from curiojax import config, sweep
+    cfg = config.parse("[learn]\norderings = 1\ncheckpoints = [5]\nn_select = 10\nneighbours = 2\n"
+                       "[[learn.grid]]\ntau = [0.5]\nn_bootstrap = [3]\n")
+    prep = sweep.user_data(cfg, fake_path, tmp_path / "out")
+    ds = D.load_dataset(fake_path)
+    assert np.array_equal(np.asarray(prep.data.X_train), ds.X_train) and np.array_equal(np.asarray(prep.data.y_test), ds.y_test)
+    assert prep.data_id.startswith("file:") and prep.label_stats is None
