@@ -29,6 +29,9 @@ def read_npz(path: str | Path, what: str = "file") -> dict[str, np.ndarray]:
     try:
         # opened here, so that it is closed even when numpy gives up half-way
         with open(path, "rb") as fh:
+            if fh.read(6)[:4] != b"PK\x03\x04":   # numpy calls anything it does not know a pickle
+                raise ConfigError(f"{what} {path} is not an npz file (an npz is a zip of .npy arrays)")
+            fh.seek(0)
             z = np.load(fh, allow_pickle=False)
             if not hasattr(z, "files"):
                 raise ConfigError(f"{what} {path} is a single .npy array, not an npz of named arrays")
@@ -41,7 +44,7 @@ def read_npz(path: str | Path, what: str = "file") -> dict[str, np.ndarray]:
         if "pickle" in msg.lower():
             raise ConfigError(f"{what} {path} holds an array that is not plain numbers ({msg})") from None
         raise ConfigError(f"{what} {path} is not a readable npz file ({msg})") from None
-    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+    except (OSError, EOFError, RuntimeError, NotImplementedError, zipfile.BadZipFile, zlib.error) as e:
         # a truncated file, a bad CRC, a zip member cut short
         raise ConfigError(f"{what} {path} is damaged or not an npz file ({' '.join(str(e).split())})") from None
 

@@ -45,7 +45,7 @@ def _atomic(path: str | Path, write) -> Path:
 
 def _nearest_existing(path: Path) -> Path:
     p = path.absolute()
-    while not p.exists() and p != p.parent:
+    while not os.path.lexists(p) and p != p.parent:
         p = p.parent
     return p
 
@@ -54,9 +54,12 @@ def check_file_destination(path: str | Path, field: str) -> Path:
     """Refuse (ConfigError), before any work, a file destination that cannot be written: a folder, a
     path under a regular file, or one in a folder this user cannot write."""
     path = Path(path)
-    if path.is_dir():
-        raise ConfigError(f"{field} {path} is a folder; give a file name")
-    _check_folder_reachable(path.parent, path, field)
+    try:
+        if path.is_dir():
+            raise ConfigError(f"{field} {path} is a folder; give a file name")
+        _check_folder_reachable(path.parent, path, field)
+    except OSError as e:   # a name too long, a folder we may not look into
+        raise ConfigError(f"{field} {path}: {e.strerror or e}") from None
     return path
 
 
@@ -64,16 +67,19 @@ def check_folder_destination(path: str | Path, field: str) -> Path:
     """Refuse (ConfigError), before any work, an output folder that is a regular file, lies under one or
     cannot be written by this user."""
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise ConfigError(f"{field} {path} is a file, not a folder")
-    _check_folder_reachable(path, path, field)
+    try:
+        if os.path.lexists(path) and not path.is_dir():
+            raise ConfigError(f"{field} {path} is a file (or a broken link), not a folder")
+        _check_folder_reachable(path, path, field)
+    except OSError as e:
+        raise ConfigError(f"{field} {path}: {e.strerror or e}") from None
     return path
 
 
 def _check_folder_reachable(folder: Path, path: Path, field: str) -> None:
     base = _nearest_existing(folder)
     if not base.is_dir():
-        raise ConfigError(f"{field} {path} lies under {base}, which is a file, not a folder")
+        raise ConfigError(f"{field} {path} lies under {base}, which is a file (or a broken link), not a folder")
     if not os.access(base, os.W_OK | os.X_OK):
         raise ConfigError(f"{field} {path}: the folder {base} is not writable")
 

@@ -22,7 +22,7 @@ _RECORD = ("hash", "actions", "checksum")
 @dataclasses.dataclass(frozen=True)
 class Field:
     """An array of a part: its shape, the numpy dtype kinds allowed ("f" float, "b" bool, "i" int), and
-    its finite range [low, high]; nan: NaN is allowed too (an undefined score)."""
+    its range [low, high] (values finite); nan: NaN is allowed too (an undefined score)."""
 
     shape: tuple[int, ...]
     kinds: str
@@ -91,9 +91,9 @@ def problem(arrays: dict[str, np.ndarray], spec: PartSpec) -> str | None:
         if a.shape != f.shape or a.dtype.kind not in f.kinds:
             return f"{name} is {a.dtype}{a.shape}, not of kind {f.kinds} and shape {f.shape}"
         v = a.astype(np.float64)
-        bad = ~np.isnan(v) if f.nan else np.ones(v.shape, bool)
-        if np.any(bad & ~((v >= f.low) & (v <= f.high))):
-            return f"{name} holds values outside [{f.low:g}, {f.high:g}]" + (" or NaN" if not f.nan else "")
+        checked = ~np.isnan(v) if f.nan else np.ones(v.shape, bool)
+        if np.any(checked & ~(np.isfinite(v) & (v >= f.low) & (v <= f.high))):
+            return f"{name} holds values that are not finite numbers in [{f.low:g}, {f.high:g}]"
     return None
 
 

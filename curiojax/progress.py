@@ -76,6 +76,8 @@ class Task:
         if self._bar is not None:
             self._bar.total = self.total
             self._bar.refresh()
+        elif self.show and n > 0 and self.done >= self.total > 0 and self.done > 0:
+            print(self.line("the rest found done"), file=self.stream, flush=True)
 
     def close(self) -> None:
         if self._bar is not None:
@@ -88,11 +90,15 @@ def task(name: str, total: int, unit: str = "", stream=None, bar: bool | None = 
          show: bool = True):
     """A `Task` that `tick(name)` can reach while it is open."""
     t = Task(name, total, unit, stream, bar, interval, show)
+    outer = _OPEN.get(name)
     _OPEN[name] = t
     try:
         yield t
     finally:
-        _OPEN.pop(name, None)
+        if outer is None:
+            _OPEN.pop(name, None)
+        else:
+            _OPEN[name] = outer
         t.close()
 
 

@@ -33,15 +33,26 @@ _SIZES = {"box": (3, "a list of 3 positive numbers (m): edges along x, y, z"),
 
 
 def _number(v) -> bool:
-    """A JSON number that is finite (NaN and Infinity parse in Python's json, and true is an int)."""
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    """A JSON number that is finite as the float32 it is stored as (NaN and Infinity parse in Python's
+    json, true is an int, and an integer literal may have 400 digits)."""
+    if not isinstance(v, (int, float)) or isinstance(v, bool):
+        return False
+    try:
+        return math.isfinite(float(v)) and abs(float(v)) <= float(np.finfo(np.float32).max)
+    except OverflowError:
+        return False
+
+
+def _positive(v) -> bool:
+    """A number still positive as a float32 (1e-300 is not)."""
+    return float(np.float32(v)) > 0
 
 
 def _numbers(v, n: int, field: str, allowed: str, positive: bool = False) -> list[float]:
     ok = isinstance(v, list) and len(v) == n
     check(ok, field, allowed, v)
     for j, x in enumerate(v):
-        check(_number(x) and (x > 0 or not positive), f"{field}[{j}]",
+        check(_number(x) and (not positive or _positive(x)), f"{field}[{j}]",
               "a positive finite number" if positive else "a finite number", x)
     return [float(x) for x in v]
 
@@ -57,8 +68,11 @@ def scene_from_dict(data: dict, n_slots: int | None = None, wall_height: float =
         raise ConfigError(f"scene has an unknown key {extra[0]!r} (keys: room, objects)")
     room_d = data.get("room")
     check(isinstance(room_d, dict) and "size" in room_d, "room.size", 'given, as {"room": {"size": metres}}', room_d)
+    extra = sorted(set(room_d) - {"size"})
+    if extra:
+        raise ConfigError(f"room has an unknown key {extra[0]!r} (keys: size)")
     room = room_d["size"]
-    check(_number(room) and room > 0, "room.size", "a positive finite number of metres", room)
+    check(_number(room) and _positive(room), "room.size", "a positive finite number of metres", room)
     room = float(room)
     objects = data.get("objects", [])
     check(isinstance(objects, list), "objects", "a list of objects", objects)
@@ -102,9 +116,10 @@ def check_pose(scene: Scene, pose, field: str = "--pose", allow_overlap: bool = 
     """Refuse (ConfigError) a pose (x, y, yaw) that is not finite or whose centre is outside the room;
     one whose footprint overlaps an object or a wall too, unless allow_overlap. Returns whether the
     footprint is clear."""
+    vals = [] if isinstance(pose, (str, bytes)) else [v.item() if isinstance(v, np.generic) else v for v in pose]
+    check(len(vals) == 3 and all(_number(v) for v in vals), field, "3 finite numbers: x, y (m), yaw (rad)", pose)
     p = [float(v) for v in pose]
     half = 0.5 * float(scene.room_size)
-    check(len(p) == 3 and all(math.isfinite(v) for v in p), field, "3 finite numbers: x, y (m), yaw (rad)", p)
     check(abs(p[0]) < half and abs(p[1]) < half, field, f"inside the room (|x|, |y| < {half:g} m)", p)
     # one compiled check, not dozens of eagerly dispatched ops (seconds on a CPU)
     clear = bool(jax.jit(footprint_clear, static_argnums=(2, 3))(scene, jnp.asarray(p, jnp.float32), robot, 0.0))
@@ -131,11 +146,20 @@ def scene_to_dict(scene: Scene) -> dict:
     return {"room": {"size": round(float(s.room_size), 6)}, "objects": objects}
 
 
+def _no_duplicates(pairs: list) -> dict:
+    """json's object hook: a key given twice is an error, not the last one silently winning."""
+    keys = [k for k, _ in pairs]
+    dup = next((k for k in keys if keys.count(k) > 1), None)
+    if dup is not None:
+        raise ValueError(f"the key {dup!r} is given twice in one object")
+    return dict(pairs)
+
+
 def load_scene(path: str | Path, n_slots: int | None = None) -> Scene:
     """Reads a JSON scene file (see `scene_from_dict`)."""
     try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as e:   # ValueError: bad JSON or bad UTF-8
+        data = json.loads(Path(path).read_text(), object_pairs_hook=_no_duplicates)
+    except (OSError, ValueError, RecursionError) as e:   # ValueError: bad JSON, bad UTF-8, a repeated key
         raise ConfigError(f"scene file {path} could not be read as JSON: {e}") from None
     try:
         return scene_from_dict(data, n_slots)

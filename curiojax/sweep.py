@@ -142,7 +142,7 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
     with progress_task("sweep", len(chunks) + bool(learn.ceiling), unit="part", show=progress) as bar:
         done = _run_parts(chunks, data, gcfg, learn, key, out, run_hash, log, bar)
     parts, seconds, computed, reused, ceiling = done.parts, done.seconds, done.computed, done.reused, done.ceiling
-    if reused and log:
+    if reused:
         log(f"sweep: {len(reused)} finished part{'s' if len(reused) > 1 else ''} reused ({', '.join(reused)})")
 
     results, curves = tables(parts, gcfg.cells, gcfg.score_at, gcfg.checkpoints)
@@ -178,6 +178,14 @@ class _PartsDone:
     reused: list
 
 
+def _part_name(chunk: tuple[int, ...]) -> str:
+    """action<a>, actions<a>_<b>_..., or for more than 16 actions actions<first>-<last> (a file name stays
+    short; the part's record lists its actions)."""
+    if len(chunk) == 1:
+        return f"action{chunk[0]}"
+    return "actions" + ("_".join(map(str, chunk)) if len(chunk) <= 16 else f"{chunk[0]}-{chunk[-1]}")
+
+
 def _run_parts(chunks, data: LearnData, gcfg: grid.GridConfig, learn: cf.LearnConfig, key, out: Path, run_hash: str,
                log, bar) -> _PartsDone:
     """Every grid part (one per chunk of actions) and the ceiling (when learn.ceiling), each reused when a
@@ -185,7 +193,7 @@ def _run_parts(chunks, data: LearnData, gcfg: grid.GridConfig, learn: cf.LearnCo
     n, d = data.X_train.shape
     parts, seconds, computed, reused = {}, {}, [], []
     for chunk in chunks:
-        name = f"action{chunk[0]}" if len(chunk) == 1 else "actions" + "_".join(map(str, chunk))
+        name = _part_name(chunk)
         path = out / "parts" / f"{run_hash}-{name}.npz"
         spec = part_files.grid_spec(run_hash, chunk, gcfg.orderings, len(gcfg.cells), len(gcfg.score_at),
                                     len(gcfg.bootstrap_sizes), gcfg.n_select, n, d)

@@ -117,7 +117,7 @@ def test_output_destinations_are_checked_first(tmp_path, capsys):
     a_file.write_text("x")
     scan = ["scan", "--scene", str(room), "--pose", "0", "0", "0"]
     err = _one_error_line(capsys, cli.main(scan + ["--save", str(a_file / "x.npz")]), "scan")
-    assert "--save" in err and "is a file, not a folder" in err
+    assert "--save" in err and "which is a file" in err
     err = _one_error_line(capsys, cli.main(scan + ["--out", str(tmp_path)]), "scan")
     assert "--out" in err and "is a folder" in err
     toml = tmp_path / "t.toml"
@@ -234,7 +234,7 @@ DAMAGE = {
     "accuracy 7": ("action1", lambda p, h: _rewrite(p, lambda a: a.update(accuracy=np.full_like(a["accuracy"], 7.0))),
                    "checksum does not match"),
     "accuracy 7, checksum redone": ("action1", lambda p, h: _rewrite(
-        p, lambda a: a.update(accuracy=np.full_like(a["accuracy"], 7.0)), keep_checksum=False), "outside [0, 1]"),
+        p, lambda a: a.update(accuracy=np.full_like(a["accuracy"], 7.0)), keep_checksum=False), "not finite numbers in [0, 1]"),
     "ceiling truncated": ("ceiling", lambda p, h: p.write_bytes(p.read_bytes()[:100]), "unreadable"),
     "ceiling of another run": ("ceiling", lambda p, h: _rewrite(p, lambda a: a.update(hash=np.str_("0" * 16)),
                                                                 keep_checksum=False), "of another run"),
@@ -273,7 +273,51 @@ def test_parts_check_their_record_shapes_and_ranges(clean):
         body = {k: z[k] for k in z.files}
     body["selected"] = np.full_like(body["selected"], D)   # a feature index beyond the data's
     body["checksum"] = np.str_(parts.checksum({k: v for k, v in body.items() if k != "checksum"}))
-    assert "selected holds values outside" in parts.problem(body, spec)
+    assert "selected holds values that are not finite numbers in [0, 5]" in parts.problem(body, spec)
+    body["selected"] = np.zeros_like(body["selected"])
+    body["seconds"] = np.float64(np.inf)   # infinity is no number of seconds
+    body["checksum"] = np.str_(parts.checksum({k: v for k, v in body.items() if k != "checksum"}))
+    assert "seconds holds values that are not finite" in parts.problem(body, spec)
     with pytest.raises(RuntimeError, match="refusing to write"):
         parts.save(src / "never.npz", spec, {k: v for k, v in body.items() if k not in ("hash", "actions", "checksum")})
     assert not (src / "never.npz").exists()
+
+
+@pytest.mark.parametrize("text, message", [
+    ('{"room": {"size": 1%s}}' % ("0" * 400), "room.size must be a positive finite"),
+    ('{"room": {"size": 1e-300}}', "room.size must be a positive finite"),
+    ('{"room": {"size": 3, "wall_height": 2}}', "room has an unknown key 'wall_height'"),
+    ('{"room": {"size": 3}, "objects": [{"kind": "sphere", "size": [1e300], "xy": [0, 0]}]}', r"objects\[0\]\.size\[0\]"),
+    ('[1, 2]', "scene must be a JSON object"),
+])
+def test_numbers_beyond_float32_and_odd_shapes_are_refused(text, message):
+    with pytest.raises(ConfigError, match=message):
+        scene_json.scene_from_dict(json.loads(text))
+
+
+def test_odd_files_and_paths_are_one_line_errors(tmp_path, capsys):
+    room = tmp_path / "room.json"
+    room.write_text('{"room": {"size": 3}, "room": {"size": 4}}')
+    err = _one_error_line(capsys, cli.main(["scan", "--scene", str(room), "--pose", "0", "0", "0", "--save",
+                                            str(tmp_path / "x.npz")]), "scan")
+    assert "'room' is given twice" in err
+    room.write_text(ROOM % SPHERE)
+    err = _one_error_line(capsys, cli.main(["scan", "--scene", str(room), "--pose", "0", "0", "0", "--save",
+                                            str(tmp_path / ("a" * 300) / "x.npz")]), "scan")
+    assert "--save" in err
+    (tmp_path / "broken").symlink_to(tmp_path / "nowhere" / "dir")
+    err = _one_error_line(capsys, cli.main(["wander", "--out", str(tmp_path / "broken")]), "wander")
+    assert "broken link" in err
+    toml = tmp_path / "t.toml"
+    toml.write_text(TOML)
+    csv_file = tmp_path / "data.csv"
+    csv_file.write_text("1,2,3\n")
+    err = _one_error_line(capsys, cli.main(["sweep", str(toml), "--dataset", str(csv_file), "--out",
+                                            str(tmp_path / "o")]), "sweep")
+    assert "is not an npz file" in err
+
+
+def test_a_part_of_many_actions_has_a_short_name():
+    from curiojax.sweep import _part_name
+    assert _part_name((3,)) == "action3" and _part_name((0, 1)) == "actions0_1"
+    assert _part_name(tuple(range(80))) == "actions0-79"

@@ -56,6 +56,9 @@ def run_rooms(config: WanderConfig, policy: str, classifiers: Classifiers | None
             idx = jnp.concatenate([idx, jnp.full(chunk - len(idx), idx[-1])])
         part = run(classifiers, jax.tree.map(lambda a: a[idx], scenes), poses[idx], keys[idx])
         parts.append(jax.tree.map(lambda a: np.asarray(a)[:min(chunk, r - s)], part))
+        if progress and chunk > r - s:   # the padding's copies ticked too
+            jax.effects_barrier()
+            advance("wander", -(chunk - (r - s)) * config.steps)
     return jax.tree.map(lambda *a: np.concatenate(a), *parts)
 
 
