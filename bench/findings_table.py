@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-NAMES = {"accuracy": "accuracy", "balanced_accuracy": "balanced accuracy", "auc": "ROC AUC"}
+from curiojax.report import METRIC_NAMES as NAMES
 
 
 def cell(c) -> str:

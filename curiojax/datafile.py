@@ -29,7 +29,7 @@ def read_npz(path: str | Path, what: str = "file") -> dict[str, np.ndarray]:
     try:
         # opened here, so that it is closed even when numpy gives up half-way
         with open(path, "rb") as fh:
-            if fh.read(6)[:4] != b"PK\x03\x04":   # numpy calls anything it does not know a pickle
+            if fh.read(4) != b"PK\x03\x04":   # numpy calls anything it does not know a pickle
                 raise ConfigError(f"{what} {path} is not an npz file (an npz is a zip of .npy arrays)")
             fh.seek(0)
             z = np.load(fh, allow_pickle=False)

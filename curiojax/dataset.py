@@ -168,11 +168,7 @@ class DataConfig:
         lo = max(1.0, 4 * self.perception.scene.max_size)  # SceneConfig: objects at most room_size / 4
         check(self.room_size >= lo, "room_size", f"a number in [{lo:g}, 100] m", self.room_size)
         check(isinstance(self.physics, ph.PhysicsConfig), "physics", "a PhysicsConfig", self.physics)
-        if self.engine == "auto":
-            object.__setattr__(self, "engine", "c" if jax.default_backend() == "cpu" else "mjx")
-        if self.engine == "warp":
-            check(ph.warp_installed(), "engine",
-                  f'"warp" with warp-lang installed ({ph.WARP_INSTALL}), or "mjx", "c", "auto"', self.engine)
+        object.__setattr__(self, "engine", ph.resolve_engine(self.engine))
         # The world knobs override the robot's and the physics' own values only where they are set.
         poses = {k: getattr(self, k) for k in ("wall_margin", "turn_clearance") if getattr(self, k) != 0.0}
         robot = dataclasses.replace(self.perception.robot, **poses)
@@ -300,11 +296,10 @@ def _label_row(out) -> dict:
 def _label_on_host(pool, eps: ph.Episode) -> ph.Outcome:
     """The C engine's outcomes of a batch's episodes (B, A, ...). With several processes (`curiojax
     --distributed`) each labels its share of the poses and every process gets all of them back."""
-    n_proc = jax.process_count()
-    if n_proc == 1:
+    if jax.process_count() == 1:
         return pool.outcomes(eps)
     b = eps.turn.shape[0]
-    per = -(-b // n_proc)
+    per = shard.shares(b, jax.process_count())
     mine = np.minimum(np.arange(jax.process_index() * per, (jax.process_index() + 1) * per), b - 1)  # padded
     out = pool.outcomes(jax.tree.map(lambda x: x[mine], eps))
     return jax.tree.map(lambda a: shard.gather_rows(a)[:b], out)
@@ -337,8 +332,7 @@ def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, 
     pending = []  # dispatched, not yet fetched: the device runs batch k + 1 while the host reads batch k
     t0 = time.perf_counter()
     done = False
-    bar = progress_task(f"data: {name}", need, unit="pose") if progress else contextlib.nullcontext()
-    with bar as shown:
+    with progress_task(f"data: {name}", need, unit="pose", show=progress) as shown:
         while not done:
             # Dispatch another batch only if it may be needed even if every pending pose is kept.
             while (len(pending) < 2 and start < max_draws and n_kept + b * len(pending) < need):
@@ -375,8 +369,7 @@ def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, 
             n_rejected += int(take_rej.sum())
             if batch_seconds is not None:
                 batch_seconds.append(time.perf_counter() - t0)
-            if shown is not None:
-                shown.update(int(take_kept.sum()), note=f"batch {len(kept)}, {n_rejected} rejected (flagged)")
+            shown.update(int(take_kept.sum()), note=f"batch {len(kept)}, {n_rejected} rejected (flagged)")
     if n_kept < need:
         raise DatasetError(
             f"{name}: only {n_kept} of {need} poses got unflagged physics labels in {max_draws} draws "
@@ -571,9 +564,16 @@ def load_dataset(path: str | Path) -> Dataset:
     """Reads a file of `build_dataset` (module docstring) or a user's plain npz of X_train, y_train,
     X_test, y_test (checked by `datafile.check_learn_arrays`). Raises DatasetError (one line) for a
     missing, damaged or unreadable file or missing arrays."""
-    path = Path(path)
     try:
-        f = read_npz(path, "dataset")
+        arrays = read_npz(Path(path), "dataset")
+    except ConfigError as e:
+        raise DatasetError(str(e)) from None
+    return dataset_from_arrays(arrays, Path(path))
+
+
+def dataset_from_arrays(f: dict[str, np.ndarray], path: Path) -> Dataset:
+    """`load_dataset` of a file's arrays already read (`datafile.read_npz`)."""
+    try:
         if "format" not in f:
             data = check_learn_arrays(f, path)
             return Dataset(X_train=np.asarray(data.X_train), y_train=np.asarray(data.y_train),

@@ -76,7 +76,7 @@ class Task:
         if self._bar is not None:
             self._bar.total = self.total
             self._bar.refresh()
-        elif self.show and n > 0 and self.done >= self.total > 0 and self.done > 0:
+        elif self.show and n > 0 and self.done >= self.total > 0:
             print(self.line("the rest found done"), file=self.stream, flush=True)
 
     def close(self) -> None:

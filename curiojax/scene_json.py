@@ -24,6 +24,9 @@ from curiojax.io import write_text_atomic
 from curiojax.scene import BOX, CYLINDER, LYING_CYLINDER, SPHERE, RobotConfig, Scene, footprint_clear
 
 _JSON_KINDS = {"box": BOX, "sphere": SPHERE, "cylinder": CYLINDER}
+_F32_MAX = float(np.finfo(np.float32).max)
+# one compiled check, not dozens of eagerly dispatched ops (seconds on a CPU)
+_footprint_clear = jax.jit(footprint_clear, static_argnums=(2, 3))
 
 
 _OBJECT_KEYS = ("kind", "size", "xy", "yaw", "lying")
@@ -38,7 +41,7 @@ def _number(v) -> bool:
     if not isinstance(v, (int, float)) or isinstance(v, bool):
         return False
     try:
-        return math.isfinite(float(v)) and abs(float(v)) <= float(np.finfo(np.float32).max)
+        return math.isfinite(float(v)) and abs(float(v)) <= _F32_MAX
     except OverflowError:
         return False
 
@@ -118,11 +121,10 @@ def check_pose(scene: Scene, pose, field: str = "--pose", allow_overlap: bool = 
     footprint is clear."""
     vals = [] if isinstance(pose, (str, bytes)) else [v.item() if isinstance(v, np.generic) else v for v in pose]
     check(len(vals) == 3 and all(_number(v) for v in vals), field, "3 finite numbers: x, y (m), yaw (rad)", pose)
-    p = [float(v) for v in pose]
+    p = [float(v) for v in vals]
     half = 0.5 * float(scene.room_size)
     check(abs(p[0]) < half and abs(p[1]) < half, field, f"inside the room (|x|, |y| < {half:g} m)", p)
-    # one compiled check, not dozens of eagerly dispatched ops (seconds on a CPU)
-    clear = bool(jax.jit(footprint_clear, static_argnums=(2, 3))(scene, jnp.asarray(p, jnp.float32), robot, 0.0))
+    clear = bool(_footprint_clear(scene, jnp.asarray(p, jnp.float32), robot, 0.0))
     if not clear and not allow_overlap:
         raise ConfigError(f"{field} {' '.join(f'{v:g}' for v in p)} puts the robot's footprint over an object or "
                           "a wall; move it, or pass --allow-overlap to use it anyway")

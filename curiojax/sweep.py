@@ -191,45 +191,43 @@ def _run_parts(chunks, data: LearnData, gcfg: grid.GridConfig, learn: cf.LearnCo
     """Every grid part (one per chunk of actions) and the ceiling (when learn.ceiling), each reused when a
     sound part is stored, else computed and stored."""
     n, d = data.X_train.shape
-    parts, seconds, computed, reused = {}, {}, [], []
-    for chunk in chunks:
-        name = _part_name(chunk)
+    seconds, computed, reused = {}, [], []
+
+    def part(name: str, spec: part_files.PartSpec, compute, what: str) -> dict:
         path = out / "parts" / f"{run_hash}-{name}.npz"
-        spec = part_files.grid_spec(run_hash, chunk, gcfg.orderings, len(gcfg.cells), len(gcfg.score_at),
-                                    len(gcfg.bootstrap_sizes), gcfg.n_select, n, d)
-        part = _reuse(path, spec, log)
-        if part is None:
+        arrays = _reuse(path, spec, log)
+        if arrays is None:
             t0 = time.perf_counter()
-            res = jax.block_until_ready(run_grid(_action_data(data, chunk), gcfg, key))
-            part = {f: np.asarray(getattr(res, f)) for f in _PART_FIELDS}
-            part["seconds"] = np.float64(time.perf_counter() - t0)
-            part_files.save(path, spec, part)
+            arrays = compute()
+            arrays["seconds"] = np.float64(time.perf_counter() - t0)
+            part_files.save(path, spec, arrays)
             computed.append(name)
-            bar.update(1, f"{name}: {len(gcfg.cells)} cells x {gcfg.orderings} orderings in "
-                          f"{float(part['seconds']):.1f} s")
+            bar.update(1, f"{name}: {what} in {float(arrays['seconds']):.1f} s")
         else:
             reused.append(name)
             bar.skip(1)   # the ETA counts the parts left to compute
+        seconds[name] = float(arrays["seconds"])
+        return arrays
+
+    def grid_part(chunk):
+        res = jax.block_until_ready(run_grid(_action_data(data, chunk), gcfg, key))
+        return {f: np.asarray(getattr(res, f)) for f in _PART_FIELDS}
+
+    parts = {}
+    for chunk in chunks:
+        spec = part_files.grid_spec(run_hash, chunk, gcfg.orderings, len(gcfg.cells), len(gcfg.score_at),
+                                    len(gcfg.bootstrap_sizes), gcfg.n_select, n, d)
+        arrays = part(_part_name(chunk), spec, lambda: grid_part(chunk),
+                      f"{len(gcfg.cells)} cells x {gcfg.orderings} orderings")
         for i, a in enumerate(chunk):
-            parts[a] = {f: part[f][i] for f in _PART_FIELDS}
-        seconds[name] = float(part["seconds"])
-    if not learn.ceiling:
-        return _PartsDone(parts, None, seconds, computed, reused)
-    actions = tuple(a for chunk in chunks for a in chunk)
-    path = out / "parts" / f"{run_hash}-ceiling.npz"
-    spec = part_files.ceiling_spec(run_hash, actions, gcfg.n_select, int(data.X_test.shape[0]))
-    ceiling = _reuse(path, spec, log)
-    if ceiling is None:
-        t0 = time.perf_counter()
-        ceiling = batch_ceiling(data, actions, gcfg.n_select, learn.neighbours, learn.svm(), gcfg.scaling)
-        ceiling["seconds"] = np.float64(time.perf_counter() - t0)
-        part_files.save(path, spec, ceiling)
-        computed.append("ceiling")
-        bar.update(1, f"ceiling: batch SVM on all {n} candidates in {float(ceiling['seconds']):.1f} s")
-    else:
-        reused.append("ceiling")
-        bar.skip(1)
-    seconds["ceiling"] = float(ceiling["seconds"])
+            parts[a] = {f: arrays[f][i] for f in _PART_FIELDS}
+    ceiling = None
+    if learn.ceiling:
+        actions = tuple(a for chunk in chunks for a in chunk)
+        spec = part_files.ceiling_spec(run_hash, actions, gcfg.n_select, int(data.X_test.shape[0]))
+        ceiling = part("ceiling", spec, lambda: batch_ceiling(data, actions, gcfg.n_select, learn.neighbours,
+                                                              learn.svm(), gcfg.scaling),
+                       f"batch SVM on all {n} candidates")
     return _PartsDone(parts, ceiling, seconds, computed, reused)
 
 
@@ -285,7 +283,7 @@ def user_data(cfg: cf.SweepConfig, path: str | Path, out_dir: str | Path) -> Pre
     arrays = datafile.read_npz(path, "dataset")
     if "format" in arrays:
         from curiojax import dataset  # lazy: pulls in the physics
-        data = dataset.load_dataset(path).learn_data()
+        data = dataset.dataset_from_arrays(arrays, Path(path)).learn_data()
     else:
         data = datafile.check_learn_arrays(arrays, path)
     del arrays

@@ -93,6 +93,15 @@ def bare_loop(physics: ph.PhysicsConfig, eps: ph.Episode) -> float:
     return total
 
 
+def _timed(engine, eps: ph.Episode, warm: ph.Episode) -> tuple[ph.Outcome, float]:
+    """The engine's outcomes of eps and their seconds, after a call on `warm` (workers started, the
+    template compiled)."""
+    engine.outcomes(warm)
+    t0 = time.perf_counter()
+    out = engine.outcomes(eps)
+    return out, time.perf_counter() - t0
+
+
 def _rate(n_eps: int, n_steps: int, sec: float) -> dict:
     return {"seconds": sec, "episodes_per_s": n_eps / sec, "env_steps_per_s": n_eps * n_steps / sec}
 
@@ -109,22 +118,16 @@ def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = N
         steps = physics.n_steps
         row = {"objects": dcfg.objects, "room_size": dcfg.room_size, "n_steps": steps}
         with ph.ReferencePool(physics, processes=cores) as pool:
-            pool.outcomes(jax.tree.map(lambda x: x[:cores], eps))   # workers started and warm
-            t0 = time.perf_counter()
-            old = pool.outcomes(eps)
-            row["today_xml_pool"] = dict(_rate(n, steps, time.perf_counter() - t0), processes=cores)
+            old, sec = _timed(pool, eps, jax.tree.map(lambda x: x[:cores], eps))
+        row["today_xml_pool"] = dict(_rate(n, steps, sec), processes=cores)
+        first = jax.tree.map(lambda x: x[:1], eps)
         for threads in sorted({cores, 1}, reverse=True):
             with ph.RolloutEngine(physics, threads=threads) as engine:
-                engine.outcomes(jax.tree.map(lambda x: x[:1], eps))   # the template compiled
-                t0 = time.perf_counter()
-                new = engine.outcomes(eps)
-                row[f"rollout_{threads}_thread{'s' if threads > 1 else ''}"] = dict(
-                    _rate(n, steps, time.perf_counter() - t0), threads=threads)
+                new, sec = _timed(engine, eps, first)
+            row[f"rollout_{threads}_thread{'s' if threads > 1 else ''}"] = dict(_rate(n, steps, sec), threads=threads)
         with ph.RolloutEngine(physics, threads=cores, sleep=False) as engine:
-            engine.outcomes(jax.tree.map(lambda x: x[:1], eps))
-            t0 = time.perf_counter()
-            awake = engine.outcomes(eps)
-            row["rollout_no_sleep"] = dict(_rate(n, steps, time.perf_counter() - t0), threads=cores)
+            awake, sec = _timed(engine, eps, first)
+        row["rollout_no_sleep"] = dict(_rate(n, steps, sec), threads=cores)
         m_bare = min(n, 56)
         row["bare_mj_step_1_thread"] = dict(_rate(m_bare, steps, bare_loop(physics, jax.tree.map(lambda x: x[:m_bare],
                                                                                                eps))), episodes=m_bare)

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 from curiojax.io import device_info, write_text_atomic
 
@@ -23,10 +24,10 @@ SIZES = dict(n_features=300, n_select=100, n_test=1000, actions=1, orderings=1)
 
 
 def measure(n: int, n_features: int, n_select: int, n_test: int, actions: int, orderings: int) -> dict:
-    """One pool size, in this process: seconds cold and warm, peak RSS (GB), the grid's estimate."""
+    """One pool size, in this process: seconds cold and warm, peak RSS (GB)."""
     import jax
     from curiojax.benchmarks.learn import synthetic
-    from curiojax.grid import PAPER_CELLS, GridConfig, LearnData, bytes_per_ordering, run_grid
+    from curiojax.grid import PAPER_CELLS, GridConfig, LearnData, run_grid
     X, y, Xt, yt = synthetic(n, n_test, n_features, actions)
     data = LearnData.create(X, y, Xt, yt)
     cfg = GridConfig(cells=PAPER_CELLS, orderings=orderings, n_select=n_select)
@@ -36,20 +37,16 @@ def measure(n: int, n_features: int, n_select: int, n_test: int, actions: int, o
     t0 = time.perf_counter()
     jax.block_until_ready(run_grid(data, cfg, jax.random.key(1)))
     warm = time.perf_counter() - t0
-    return dict(n=n, cold_s=cold, warm_s=warm, peak_rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
-                estimate_gb_per_ordering=bytes_per_ordering(data, cfg) / 2**30)
+    return dict(n=n, cold_s=cold, warm_s=warm, peak_rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20)
 
 
 def estimate_gb(n: int, n_features: int, n_select: int, n_test: int, actions: int, orderings: int) -> float:
     """`grid.bytes_per_ordering` times the orderings, without building the data (GB)."""
+    import jax
     from curiojax.grid import PAPER_CELLS, GridConfig, bytes_per_ordering
-
-    class _Shape:   # only the shapes are read
-        def __init__(self, *shape):
-            self.shape = shape
-
-    data = type("D", (), {"y_train": _Shape(actions, n), "X_test": _Shape(n_test, n_features)})()
-    return orderings * bytes_per_ordering(data, GridConfig(cells=PAPER_CELLS, n_select=n_select)) / 2**30
+    shapes = SimpleNamespace(y_train=jax.ShapeDtypeStruct((actions, n), "int32"),   # only the shapes are read
+                             X_test=jax.ShapeDtypeStruct((n_test, n_features), "float32"))
+    return orderings * bytes_per_ordering(shapes, GridConfig(cells=PAPER_CELLS, n_select=n_select)) / 2**30
 
 
 def run(pools: list[int], out_dir: str = "results/bench", tag: str | None = None, max_gb: float = 16.0,

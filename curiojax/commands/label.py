@@ -13,20 +13,10 @@ from curiojax import physics as ph
 from curiojax import plots
 from curiojax import scene as sc
 from curiojax import scene_json
-from curiojax.errors import ConfigError, check
+from curiojax.errors import ConfigError
 from curiojax.io import check_file_destination, save_figure
 
 TRACE_EVERY = 10   # steps between the picture's path samples
-
-
-def resolve_engine(engine: str) -> str:
-    """"auto": C on a CPU (an answer in well under a second, where MJX compiles for minutes), else MJX;
-    as `[data] engine` resolves it."""
-    if engine == "auto":
-        return "c" if jax.default_backend() == "cpu" else "mjx"
-    check(engine != "warp" or ph.warp_installed(), "--engine", f'mjx, c or auto; "warp" needs {ph.WARP_INSTALL}',
-          engine)
-    return engine
 
 
 def _c_engine(eps: ph.Episode, config: ph.PhysicsConfig, trace: bool):
@@ -44,8 +34,9 @@ def _device_engine(eps: ph.Episode, config: ph.PhysicsConfig, trace: bool):
 
 
 def main(args) -> int:
-    engine = resolve_engine(args.engine)
-    # C steps the model of the MJX engine, as [data] engine = "c" does.
+    # auto: C on a CPU (no MJX compilation), else MJX, as [data] engine resolves it
+    engine = ph.resolve_engine(args.engine, "--engine", '"c", "mjx", "auto"')
+    # the C engine picks its own model (`physics.rollout_config`), as [data] engine = "c" does
     config = ph.PhysicsConfig(slots=tuple(args.slots or ph.PhysicsConfig().slots),
                               engine="warp" if engine == "warp" else "mjx")
     if args.out:

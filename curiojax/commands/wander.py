@@ -70,9 +70,7 @@ def main(args) -> int:
                                   warp_contacts=64 * math.ceil(sum(slots) / 14))
     config = ctl.WanderConfig(steps=args.steps, physics=physics, perception=room.perception)
     objects, room_size = room.objects, room.room_size
-    if args.engine == "warp":
-        check(ph.warp_installed(), "--engine", f'"warp" with warp-lang installed ({ph.WARP_INSTALL}), or "mjx"',
-              args.engine)
+    ph.resolve_engine(args.engine, "--engine", '"mjx"')   # refuses "warp" without warp-lang
     scene_cfg = room.perception.scene
     log = lambda msg: print(f"wander: {msg}", file=sys.stderr, flush=True)
     key = jax.random.PRNGKey(args.seed)

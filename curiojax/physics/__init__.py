@@ -26,7 +26,7 @@ model, controls, start state), `simulate` (the device step loop and its backends
 per-episode XML), `rollout` (C, one template).
 """
 from curiojax.physics.config import (ENGINES, WARP_INSTALL, Episode, Outcome, PhysicsConfig, kind_group,
-                                     slots_for_every_object, warp_installed)
+                                     resolve_engine, slots_for_every_object, warp_installed)
 from curiojax.physics.episode import _quat_of, corridor_distance, make_episode
 from curiojax.physics.model import (MESH_SEGMENTS, PARK_HEIGHT, ROBOT_CLEARANCE, WALL_NAMES, WALL_NORMALS,
                                     controls, episode_mjcf, initial_qpos)
@@ -38,4 +38,4 @@ __all__ = ["BACKENDS", "ENGINES", "MESH_SEGMENTS", "PARK_HEIGHT", "ROBOT_CLEARAN
            "WARP_INSTALL", "Episode", "MjWarp", "MjxJax", "Outcome", "PhysicsConfig", "ReferencePool", "Trace",
            "_quat_of", "controls", "corridor_distance", "cpu_worker", "drop_flagged", "episode_mjcf",
            "initial_qpos", "kind_group", "make_episode", "make_labeller", "make_simulator", "reference_outcome",
-           "RolloutEngine", "rollout_config", "slots_for_every_object", "warp_installed"]
+           "RolloutEngine", "resolve_engine", "rollout_config", "slots_for_every_object", "warp_installed"]

@@ -28,6 +28,16 @@ def warp_installed() -> bool:
     return importlib.util.find_spec("warp") is not None
 
 
+def resolve_engine(engine: str, field: str = "engine", others: str = '"mjx", "c", "auto"') -> str:
+    """The engine a name stands for: "auto" is "c" when JAX runs on the CPU, else "mjx"; "warp" is
+    refused (ConfigError on `field`) without warp-lang installed. others: the choices the message offers."""
+    if engine == "auto":
+        return "c" if jax.default_backend() == "cpu" else "mjx"
+    if engine == "warp":
+        check(warp_installed(), field, f'"warp" with warp-lang installed ({WARP_INSTALL}), or {others}', engine)
+    return engine
+
+
 def kind_group(kind):
     """Slot group (0 box, 1 sphere, 2 cylinder) of scene kind codes; upright and lying cylinders share one."""
     return jnp.minimum(kind, 2)

@@ -89,7 +89,6 @@ class RolloutEngine:
             t = _Template.compile(self.config, room_size, self.sleep)
             self._templates[room_size] = t
             self._models[room_size] = [copy.copy(t.model) for _ in range(self.chunk)]
-            self._scratch = mujoco.MjData(t.model)
         return self._templates[room_size]
 
     def outcomes(self, eps: Episode, trace_every: int = 0):
@@ -118,33 +117,33 @@ class RolloutEngine:
         config, t = self.config, self._template(room)
         b, n_steps = e.turn.shape[0], config.n_steps
         models = self._models[room][:b]
+        episodes = [jax.tree.map(lambda x: x[i], e) for i in range(b)]
         mass = np.asarray(config.kind_mass, np.float64)[e.kind]                               # (b, K)
         inertia = _inertia(e.kind, e.half, config.object_mass if config.uniform_mass else mass, np)
         park = np.asarray(_park(config, np))
-        qpos = np.stack([np.asarray(initial_qpos(jax.tree.map(lambda x: x[i], e), config, np)) for i in range(b)])
-        for i, m in enumerate(models):
-            _write(m, t, jax.tree.map(lambda x: x[i], e), mass[i], inertia[i], park, config, self._scratch)
-        state0 = np.zeros((b, mujoco.mj_stateSize(t.model, _FULL)))
-        state0[:, 1:1 + t.nq] = qpos
         steps = np.arange(n_steps) * config.timestep
-        ctrl = np.stack([np.asarray(controls(jax.tree.map(lambda x: x[i], e), steps, config, np)).T
-                         for i in range(b)])                                                 # (b, T, 3)
-        state = np.empty((b, n_steps, state0.shape[1]))
+        n_state = mujoco.mj_stateSize(t.model, _FULL)
+        state = np.empty((b, n_steps, n_state))
         sensors = np.empty((b, n_steps, t.model.nsensordata))
 
         def one(i: int) -> None:
-            # Every episode from freshly reset data (warmstart zero, every body awake): what mj_setState
-            # leaves out (the sleep state) never carries over, whichever thread ran what before.
+            # Each worker writes its episode into its model copy (its MjData the scratch of mj_setConst),
+            # then rolls it out from freshly reset data (warmstart zero, every body awake): what
+            # mj_setState leaves out (the sleep state) never carries over, whichever thread ran what before.
             data = getattr(self._local, "data", None)
             if data is None:
                 data = self._local.data = mujoco.MjData(t.model)
+            ep = episodes[i]
+            _write(models[i], t, ep, mass[i], inertia[i], park, config, data)
             mujoco.mj_resetData(models[i], data)
-            mj_rollout.rollout(models[i], data, state0[i:i + 1], ctrl[i:i + 1], nstep=n_steps,
-                               initial_warmstart=np.zeros((1, t.nv)), state=state[i:i + 1],
+            state0 = np.zeros((1, n_state))
+            state0[0, 1:1 + t.nq] = initial_qpos(ep, config, np)
+            mj_rollout.rollout(models[i], data, state0, np.asarray(controls(ep, steps, config, np)).T[None],
+                               nstep=n_steps, initial_warmstart=np.zeros((1, t.nv)), state=state[i:i + 1],
                                sensordata=sensors[i:i + 1])
 
         list(self._pool.map(one, range(b)))
-        return _outcomes(e, state, sensors, t, config, trace_every)
+        return _outcomes(e, episodes, state, sensors, t, config, trace_every)
 
     def close(self) -> None:
         self._pool.shutdown()
@@ -185,9 +184,10 @@ def _write(m: mujoco.MjModel, t: _Template, e: Episode, mass, inertia, park, con
     mujoco.mj_setConst(m, scratch)
 
 
-def _outcomes(e: Episode, state: np.ndarray, sensors: np.ndarray, t: _Template, config: PhysicsConfig,
-              trace_every: int):
-    """Outcome (and Trace) of b episodes from their recorded state (b, T, nstate) and sensors (b, T, 2(K+1))."""
+def _outcomes(e: Episode, episodes: list[Episode], state: np.ndarray, sensors: np.ndarray, t: _Template,
+              config: PhysicsConfig, trace_every: int):
+    """Outcome (and Trace) of b episodes (e batched, `episodes` the same one by one) from their recorded
+    state (b, T, nstate) and sensors (b, T, 2(K+1))."""
     b, n_steps, k = state.shape[0], state.shape[1], config.k_objects
     qpos, qvel = state[..., 1:1 + t.nq], state[..., 1 + t.nq:1 + t.nq + t.nv]
     found, dist = sensors[..., 0::2], sensors[..., 1::2]                  # (b, T, K + 1)
@@ -206,12 +206,12 @@ def _outcomes(e: Episode, state: np.ndarray, sensors: np.ndarray, t: _Template, 
     travel = np.where(e.active, np.linalg.norm(obj[:, -1, :, :2] - xy0, axis=-1), 0.0)
     first_step = touch_step.min(1)
     first_travel = np.where(first_step < n_steps, qpos[np.arange(b), np.minimum(first_step, n_steps - 1), 0], np.nan)
-    one = lambda i: jax.tree.map(lambda x: x[i], e)   # noqa: E731
     out = Outcome(traversable=~bad & (disp >= config.success_fraction * config.expected),
                   displacement=disp, lateral=lat, contact=first_step < n_steps,
-                  first_kind=np.array([_first_kind(one(i), touch_step[i], n_steps, np) for i in range(b)], np.int32),
+                  first_kind=np.array([_first_kind(ep, touch_step[i], n_steps, np) for i, ep in enumerate(episodes)],
+                                      np.int32),
                   first_travel=first_travel, flagged=bad, object_travel=travel,
-                  robot_pose=np.stack([_final_pose(one(i), last[i], np) for i in range(b)]),
+                  robot_pose=np.stack([_final_pose(ep, last[i], np) for i, ep in enumerate(episodes)]),
                   object_pos=obj[:, -1, :, :3].copy(), object_quat=obj[:, -1, :, 3:].copy(),
                   sim_time=np.full(b, n_steps * config.timestep))
     if not trace_every:
