@@ -79,6 +79,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="learn: the pool sizes n to time (time and peak memory per n, each in its own process)")
     p.add_argument("--max-gb", type=float, default=16.0,
                    help="learn --pool: skip an n whose memory estimate exceeds this (GB)")
+    for flag, what in (("--features", "features d of the synthetic data (default 300)"),
+                       ("--n-select", "features m ReliefF keeps, as [learn] n_select (default 100)"),
+                       ("--n-test", "test samples (default 1000)"), ("--actions", "actions (default 1)"),
+                       ("--orderings", "orderings, as [learn] orderings (default 1)")):
+        p.add_argument(flag, type=int, default=None, help=f"learn --pool: {what}")
+    p.add_argument("--baseline", default=None,
+                   help="learn --pool: the git revision whose solver runs beside today's (default: the last "
+                        "with the n x n Gram; none: skip it)")
     p.set_defaults(func=_command("bench"))
 
     p = sub.add_parser("run", help="a sweep file end to end: data, sweep, report (keys: sweeps/README.md)")

@@ -3,20 +3,22 @@
 `run_grid(LearnData, GridConfig, key) -> GridResult` (accuracies (A, O, C, Q)). For every ordering (a
 random permutation of the candidate pool) and every distinct n_bootstrap, the first n_bootstrap
 candidates of the ordering are the bootstrap set, and one (action, bootstrap set) goes through the
-stages `select_features` (ReliefF's top m) -> `prepare` (scaled features and the Gram) ->
-`learner.bootstrap` -> `learner.stream` (each cell with that n_bootstrap) -> `accuracy`. The models kept
+stages `select_features` (ReliefF's top m) -> scaling (`scale_stats`, `pool_stats`) ->
+`learner.bootstrap` -> `learner.stream` (each cell with that n_bootstrap) -> scoring. The models kept
 at `GridConfig.score_at` (every `curve_every` interactions and the `checkpoints`) are scored on the test
-set at the end, in one product per action and n_bootstrap for all its cells. The batch ceiling
+set at the end, in one product per (ordering, action, n_bootstrap) for all its cells. The batch ceiling
 (`curiojax.sweep.batch_ceiling`) runs the same stages once, on the whole pool.
 
-Cells equal in (rule, n_bootstrap, tau) are run once (`distinct_cells`). The features are kept as
-rows, (m, n): selecting them copies whole rows. The (action, n_bootstrap) pairs are prepared one after
-the other, so that on a CPU each Gram matrix is one unbatched product (a batched one runs far slower
-there); an accelerator still batches each over the orderings of a chunk.
+Cells equal in (rule, n_bootstrap, tau) are run once (`distinct_cells`). Every run reads the pool where
+it lies (`learner.Pool`: the (n, d) features and the orderings' permutations), so nothing of size n is
+kept per run beyond LASVM's flags, and nothing n x n at all: `bytes_per_ordering` is independent of n
+but for those flags. The runs of a chunk of orderings (orderings x actions x distinct cells) go side by
+side through one `learner.stream`.
 
-Memory: per ordering and action, each distinct n_bootstrap holds the pool's selected features (m, n),
-the test set's (m, n_test) and the kernel (n, n), float32; `orderings_per_chunk` orderings are run at
-a time (default: as many as fit `memory_budget()`), the chunks one after the other inside the `jit`.
+Memory: per ordering and (action, cell), L = max(n_bootstrap, last checkpoint) slots of m features and
+an L x L kernel (`learner`); `orderings_per_chunk` orderings are run at a time (default: as many as fit
+`memory_budget()`), the chunks one after the other inside the `jit`. Time: O(n m) per run to read the
+candidates, O(L^2 m) to label them (measured: docs/design.md, "The learner at any pool size").
 
 Devices: with several, the orderings are split into equal shares (padded) with `jax.shard_map`, one
 share per device, each mapping its own chunks (`curiojax.shard`); an ordering's results do not depend
@@ -194,13 +196,18 @@ def scale_stats(Z, scaling: str, boot_weights=None, axis: int = 0, xp=jnp):
 
 
 def bytes_per_ordering(data: LearnData, cfg: GridConfig) -> int:
-    """Rough peak device memory of one ordering (bytes)."""
+    """Rough peak memory of one ordering (bytes), beyond the data shared by all (`learner`'s costs):
+    per (action, cell) run L slots of features and kernel, its logs and checkpoints; per (action,
+    bootstrap size) the bootstrap model's; ReliefF's distances; one flag a candidate for LASVM's draws."""
     (a, n), (n_test, d), m, u = data.y_train.shape, data.X_test.shape, cfg.n_select, len(cfg.bootstrap_sizes)
-    kept = a * u * (n * m + n_test * m + n * n)                  # features and kernel of every (action, U)
-    prepare_tmp = n * d + 2 * (n * m + n_test * m)              # the ordering's pool, one pair in flight
-    stream = a * len(cfg.cells) * (len(cfg.score_at) + 8 + 2 * (1 + cfg.svm.reprocess)) * n
-    relief_tmp = 2 * u * max(cfg.bootstrap_sizes) * d
-    return 4 * (kept + prepare_tmp + stream + relief_tmp)
+    sizes, q, runs = cfg.bootstrap_sizes, len(cfg.score_at), len(distinct_cells(cfg.cells)[0])
+    slots = learner.slots_for(cfg.score_at, sizes[-1], n)
+    state = slots * (m + slots + 4) + m
+    run = 2 * state + slots * (2 * (1 + cfg.svm.reprocess) + 1) + q * (2 * slots + m) + 3 * m
+    if any(c.rule == "lasvm" for c in cfg.cells):
+        run += n
+    relief_tmp = 2 * u * sizes[-1] * d + sizes[-1] ** 2 * a
+    return 4 * (a * runs * run + a * u * state + relief_tmp + 2 * n + m * n_test)
 
 
 def memory_budget() -> int:
@@ -220,7 +227,9 @@ def run_grid(data: LearnData, cfg: GridConfig, key: jax.Array, devices=None) -> 
     devices = shard.device_list(devices)
     if cfg.orderings_per_chunk is None:
         fit = max(1, memory_budget() // bytes_per_ordering(data, cfg))
-        cfg = dataclasses.replace(cfg, orderings_per_chunk=min(shard.shares(cfg.orderings, len(devices)), fit))
+        share = shard.shares(cfg.orderings, len(devices))
+        # as few chunks as fit, and equal ones, so that padding adds no ordering it need not
+        cfg = dataclasses.replace(cfg, orderings_per_chunk=-(-share // -(-share // fit)))
     if len(devices) == 1:
         return _run_grid(data, cfg, key)
     return shard.to_host(_run_grid(data, cfg, key, shard.make_mesh(devices)))
@@ -244,47 +253,13 @@ def distinct_cells(cells: tuple[Cell, ...]) -> tuple[tuple[int, ...], tuple[int,
 
 
 # ----------------------------------------------------------------------------------------------
-# The stages of one (action, bootstrap set): select -> scale -> Gram -> solve -> score. The grid runs
-# them per ordering; the batch ceiling (`curiojax.sweep.batch_ceiling`) runs them once on the whole pool.
+# The stages of one (action, bootstrap set): select -> scale -> solve -> score. The grid runs them per
+# ordering; the batch ceiling (`curiojax.sweep.batch_ceiling`) runs them once on the whole pool.
 
 def select_features(X: jax.Array, Y: jax.Array, neighbours: int, n_select: int) -> jax.Array:
     """(A, m) ReliefF's top-m feature indices per action on the samples X (n, d) with labels Y (A, n);
     vmapped over y only, so that the sample-to-sample distances are shared by the actions."""
     return relief.top_features(jax.vmap(lambda y: relief.relieff_weights(X, y, None, neighbours))(Y), n_select)
-
-
-def prepare(XT_pool: jax.Array, XT_test: jax.Array, idx: jax.Array, boot: jax.Array, scaling: str,
-            precision=jax.lax.Precision.HIGH) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """The scaled pool (m, n) and test (m, n_test) features of selection idx (m,) and the pool's Gram
-    K = Z Z^T + 1 (n, n). XT_pool (d, n), XT_test (d, n_test): features as rows, so that a selection
-    copies whole rows and the Gram is a contraction over rows. boot: (n,) the bootstrap samples' weights
-    (summing to 1) for scaling "bootstrap"."""
-    Zp, Zt = XT_pool[idx], XT_test[idx]
-    if scaling != "none":
-        mu, sd = scale_stats(Zp, scaling, boot, axis=1)
-        Zp, Zt = (Zp - mu[:, None]) / sd[:, None], (Zt - mu[:, None]) / sd[:, None]
-    K = jax.lax.dot_general(Zp, Zp, (((0,), (0,)), ((), ())), precision=precision) + 1.0
-    return Zp, Zt, K
-
-
-def decision(Zp: jax.Array, Zt: jax.Array, y: jax.Array, alphas: jax.Array) -> jax.Array:
-    """(R, n_test) decision values on the samples Zt (m, n_test) of R dual models alphas (R, n) over the
-    pool Zp (m, n) with labels y (n,): `learner.primal` with the pool's features as rows, contracting
-    over n without a transposed copy."""
-    sa = alphas * (2.0 * y.astype(jnp.float32) - 1.0)
-    w = jax.lax.dot_general(sa, Zp, (((1,), (1,)), ((), ())), precision=jax.lax.Precision.HIGHEST)
-    return jnp.dot(w, Zt, precision=jax.lax.Precision.HIGH) + sa.sum(-1)[:, None]
-
-
-def accuracy(Zp: jax.Array, Zt: jax.Array, y: jax.Array, y_test: jax.Array, alphas: jax.Array) -> jax.Array:
-    """(R,) accuracy on Zt with labels y_test (n_test,) of the models of `decision`."""
-    return jnp.mean((decision(Zp, Zt, y, alphas) > 0) == (y_test[None] == 1), axis=1)
-
-
-def score_models(Zp: jax.Array, Zt: jax.Array, y: jax.Array, y_test: jax.Array, alphas: jax.Array) -> jax.Array:
-    """(R, 3) accuracy, balanced accuracy and ROC AUC on Zt (labels y_test (n_test,)) of the models of
-    `decision` (`scores.batched`)."""
-    return jnp.stack(scores.batched(y_test, decision(Zp, Zt, y, alphas)), -1)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "mesh"))
@@ -310,81 +285,110 @@ def _map_orderings(data: LearnData, cfg: GridConfig, keys: jax.Array) -> GridRes
     """The orderings of `keys` (O,), `orderings_per_chunk` at a time (O a multiple of it); fields as
     GridResult with the ordering axis first."""
     XT_test = data.X_test.T  # (d, n_test): a feature subset is then whole rows, copied, not single elements
+    stats = pool_stats(data.X_train, cfg.scaling)
     chunks = keys.reshape((-1, cfg.orderings_per_chunk) + keys.shape[1:])
-    out = jax.lax.map(jax.vmap(lambda k: _one_ordering(data, XT_test, cfg, k)), chunks)
+    out = jax.lax.map(lambda k: _orderings(data, XT_test, stats, cfg, k), chunks)
     return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
 
 
-def _one_ordering(data: LearnData, XT_test: jax.Array, cfg: GridConfig, key: jax.Array) -> GridResult:
-    """One ordering; fields as GridResult without the O axis. XT_test: (d, n_test) the test features."""
+def pool_stats(X: jax.Array, scaling: str) -> tuple[jax.Array, jax.Array]:
+    """`scale_stats` of every feature over the whole pool X (n, d), for the scalings that use the pool
+    ("pool", "minmax", "center"; else offset 0, scale 1): (d,) each, as reductions that XLA fuses, so
+    that no (n, d) temporary is made."""
+    d = X.shape[1]
+    if scaling == "minmax":
+        offset, scale = X.min(0), X.max(0) - X.min(0)
+    elif scaling == "center":
+        offset, scale = X.mean(0), jnp.ones(d, X.dtype)
+    elif scaling == "pool":
+        offset = X.mean(0)
+        scale = jnp.sqrt(jnp.mean(jnp.square(X - offset), 0))
+    else:
+        return jnp.zeros(d, X.dtype), jnp.ones(d, X.dtype)
+    return offset, jnp.where(scale > 1e-6, scale, 1.0)
+
+
+def _orderings(data: LearnData, XT_test: jax.Array, stats, cfg: GridConfig, keys: jax.Array) -> GridResult:
+    """The orderings of `keys` (O,), their runs side by side; fields as GridResult with the O axis first.
+    XT_test: (d, n_test) the test features; stats: `pool_stats` (offset, scale), each (d,)."""
     n = data.X_train.shape[0]
     n_actions = data.y_train.shape[0]
+    n_ord = keys.shape[0]
     sizes = cfg.bootstrap_sizes
-    nb_max = sizes[-1]
+    nb_max, n_u = sizes[-1], len(sizes)
     first, run_of = distinct_cells(cfg.cells)
     runs = [cfg.cells[i] for i in first]
-    u_of = [sizes.index(s.n_bootstrap) for s in runs]
-    n_boot = jnp.asarray([s.n_bootstrap for s in runs])
-    rule = jnp.asarray([learner.RULES[s.rule] for s in runs])
-    tau = jnp.asarray([s.tau for s in runs], jnp.float32)
-    rules = frozenset(learner.RULES[s.rule] for s in runs)
-    k_perm, k_stream = jax.random.split(key)
-    perm = jax.random.permutation(k_perm, n)
-    y_pool = data.y_train[:, perm]                                          # (A, n) in stream order
-    boot_mask = jnp.arange(nb_max)[None] < jnp.asarray(sizes)[:, None]     # (U, nb_max)
+    n_runs = len(runs)
+    u_list = [sizes.index(s.n_bootstrap) for s in runs]
+    u_of = jnp.asarray(u_list)
+    k_perm, k_stream = jnp.moveaxis(jax.vmap(jax.random.split)(keys), 1, 0)
+    perms = jax.vmap(lambda k: jax.random.permutation(k, n))(k_perm).astype(jnp.int32)   # (O, n)
 
-    # ReliefF for every (U, A): each bootstrap set at its own size (not padded to the largest: the cost
+    # ReliefF for every (O, U, A): each bootstrap set at its own size (not padded to the largest: the cost
     # goes as n_bootstrap^2), vmapping y so that the distances stay out of the action axis.
-    Xb = data.X_train[perm[:nb_max]]
-    top = jnp.stack([select_features(Xb[:nb], y_pool[:, :nb], cfg.neighbours, cfg.n_select)
-                     for nb in sizes])                                      # (U, A, m)
+    def relief_of(perm):
+        Xb, yb = data.X_train[perm[:nb_max]], data.y_train[:, perm[:nb_max]]
+        return jnp.stack([select_features(Xb[:nb], yb[:, :nb], cfg.neighbours, cfg.n_select) for nb in sizes])
 
-    # Features as rows (d, n): a selection is whole rows, and the Gram a contraction over rows.
-    XT_pool = data.X_train[perm].T
+    top = jax.vmap(relief_of)(perms)                                              # (O, U, A, m)
+    if cfg.scaling == "bootstrap":   # each bootstrap set's own mean and std of its selected features
+        weights = (jnp.arange(nb_max)[None] < jnp.asarray(sizes)[:, None]) / jnp.asarray(sizes, jnp.float32)[:, None]
+        rows = data.X_train[perms[:, :nb_max]]                                    # (O, nb_max, d)
+        offset, scale = jax.vmap(lambda r, tops: jax.vmap(lambda idx, w: jax.vmap(
+            lambda i: scale_stats(r[:, i], "bootstrap", w))(idx))(tops, weights))(rows, top)
+    else:
+        offset, scale = stats[0][top], stats[1][top]
+    pool = learner.Pool(data.X_train, data.y_train, perms)
+    o, u, a = (x.astype(jnp.int32) for x in jnp.meshgrid(jnp.arange(n_ord), jnp.arange(n_u), jnp.arange(n_actions),
+                                                         indexing="ij"))
+    lanes = learner.Lane(o, a, top, offset, scale)                                # (O, U, A) lanes
+    slots = learner.slots_for(cfg.score_at, nb_max, n)
+    flat = lambda x: x.reshape((-1,) + x.shape[3:])                              # noqa: E731
+    boot = jax.vmap(lambda lane, nb: learner.bootstrap(pool, lane, nb, slots, cfg.svm))(
+        jax.tree.map(flat, lanes), jnp.asarray(sizes, jnp.int32)[u.ravel()])
 
-    def prepare_pair(args):
-        idx, mask = args
-        boot = jnp.zeros(n, XT_pool.dtype).at[:nb_max].set(mask / mask.sum())
-        return prepare(XT_pool, XT_test, idx, boot, cfg.scaling)
+    # The runs: (O, A, runs), each from its bootstrap set's model, flattened into one axis R.
+    def per_run(x):
+        x = x.reshape((n_ord, n_u, n_actions) + x.shape[1:])[:, u_of]             # (O, runs, A, ...)
+        return jnp.swapaxes(x, 1, 2).reshape((-1,) + x.shape[3:])
+    start, run_lanes = jax.tree.map(per_run, boot), jax.tree.map(lambda x: per_run(flat(x)), lanes)
+    each = lambda v: jnp.broadcast_to(v, (n_ord, n_actions) + v.shape[-1:]).reshape(-1)   # noqa: E731
+    rule = tuple(np.broadcast_to([learner.RULES[s.rule] for s in runs], (n_ord, n_actions, n_runs)).ravel().tolist())
+    tau = each(jnp.asarray([s.tau for s in runs], jnp.float32))
+    stream_keys = jax.vmap(lambda k: jax.random.split(k, len(cfg.cells))[jnp.asarray(first)])(k_stream)  # (O, runs)
+    stream_keys = jnp.broadcast_to(stream_keys[:, None], (n_ord, n_actions, n_runs)).reshape(-1)
+    res = learner.stream(pool, run_lanes, start, rule, tau, stream_keys, cfg.score_at, cfg.svm)
 
-    # One pair at a time, not vmapped: XLA CPU ran a batched Gram at ~40% of an unbatched one's speed.
-    pairs = (jnp.swapaxes(top, 0, 1).reshape(-1, cfg.n_select),
-             jnp.broadcast_to(boot_mask, (n_actions,) + boot_mask.shape).reshape(-1, nb_max))
-    Zp, Zt, K = jax.tree.map(lambda x: x.reshape((n_actions, len(sizes)) + x.shape[1:]),
-                             jax.lax.map(prepare_pair, pairs))
-    # Zp: (A, U, m, n), Zt: (A, U, m, n_test), K: (A, U, n, n)
-    stream_keys = jax.random.split(k_stream, len(cfg.cells))[jnp.asarray(first)]
-
-    def per_action(K, y):
-        boot = jax.vmap(lambda u, nb: learner.bootstrap(learner.Gram(K, u), y, nb, cfg.svm))(
-            jnp.arange(len(sizes)), jnp.asarray(sizes))
-
-        def run(u, nb, r, t, k):
-            start = jax.tree.map(lambda x: x[u], boot)
-            return learner.stream(learner.Gram(K, u), y, start, nb, r, t, k, cfg.score_at, cfg.svm,
-                                  n_steps=n - sizes[0], rules=rules)
-
-        return jax.vmap(run)(jnp.asarray(u_of), n_boot, rule, tau, stream_keys)
-
-    res = jax.vmap(per_action)(K, y_pool)
-
-    # Scoring: the snapshots of all runs sharing a U in one product per action, over its features.
+    # Scoring: each (ordering, action, U)'s test features once, for the checkpoints of all its runs.
+    w, b = learner.weights(res)
     n_q = len(cfg.score_at)
-    acc = [None] * len(runs)
-    for u in range(len(sizes)):
-        ci = [c for c in range(len(runs)) if u_of[c] == u]
+    by_run = lambda x: x.reshape((n_ord, n_actions, n_runs) + x.shape[1:])      # noqa: E731
+    w, b = by_run(w), by_run(b)
+    acc = [None] * n_runs
+    for ui in range(n_u):
+        ci = [c for c in range(n_runs) if u_list[c] == ui]
         if not ci:
             continue
 
-        snaps = res.snapshots[:, jnp.asarray(ci)].reshape(n_actions, len(ci) * n_q, n)
-        a_u = jax.lax.map(lambda args: score_models(*args), (Zp[:, u], Zt[:, u], y_pool, data.y_test, snaps)
-                          ).reshape(n_actions, len(ci), n_q, 3)
+        def score(args):
+            oi, ai, w_c, b_c = args
+            idx, off, sc = top[oi, ui, ai], offset[oi, ui, ai], scale[oi, ui, ai]
+            Zt = (XT_test[idx] - off[:, None]) / sc[:, None]                        # (m, n_test)
+            f = jnp.dot(w_c.reshape(-1, w_c.shape[-1]), Zt, precision=jax.lax.Precision.HIGH) + b_c.reshape(-1, 1)
+            return jnp.stack(scores.batched(data.y_test[ai], f), -1).reshape(len(ci), n_q, 3)
+
+        oa = jnp.meshgrid(jnp.arange(n_ord), jnp.arange(n_actions), indexing="ij")
+        sel = jnp.asarray(ci)
+        a_u = jax.lax.map(score, (oa[0].ravel(), oa[1].ravel(), w[:, :, sel].reshape((-1, len(ci)) + w.shape[3:]),
+                                  b[:, :, sel].reshape(-1, len(ci), n_q)))
+        a_u = a_u.reshape(n_ord, n_actions, len(ci), n_q, 3)
         for j, c in enumerate(ci):
-            acc[c] = a_u[:, j]
-    acc = jnp.stack(acc, axis=1)                                            # (A, runs, Q, 3)
+            acc[c] = a_u[:, :, j]
+    acc = jnp.stack(acc, axis=2)[:, :, jnp.asarray(run_of)]                       # (O, A, S, Q, 3)
     per_setting = jnp.asarray(run_of)
-    out = (acc[..., 0], acc[..., 1], acc[..., 2], res.reached, res.consumed, res.interactions, res.candidates)
-    return GridResult(*(x[:, per_setting] for x in out), jnp.swapaxes(top, 0, 1))
+    fields = (res.reached, res.consumed, res.interactions, res.candidates)
+    fields = tuple(by_run(x)[:, :, per_setting] for x in fields)
+    return GridResult(acc[..., 0], acc[..., 1], acc[..., 2], *fields, jnp.swapaxes(top, 1, 2))
 
 
 def summary(result: GridResult, cfg: GridConfig) -> dict:

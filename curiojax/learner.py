@@ -1,15 +1,21 @@
-"""Online linear SVM with the curiosity band, in the dual over a fixed pool of candidates.
+"""Online linear SVM with the curiosity band, in the dual with w kept explicitly: nothing n x n.
 
-Model. f(x) = w.x + b, trained on labels s = +-1 (s = 2y - 1, y = 1 traversable) for the objective of
-scikit-learn's `LinearSVC(loss="hinge", C=C)`:  1/2 (|w|^2 + b^2) + C sum_i max(0, 1 - s_i f(x_i)).
-The bias is regularised like a weight on a constant feature 1 (liblinear's intercept_scaling = 1).
-|f(x)| = 1 is the margin, so the curiosity threshold tau is in margin units. C defaults to 1.
+Model. f(x) = w.z + b on the selected, scaled features z of a sample, trained on labels s = +-1
+(s = 2y - 1, y = 1 traversable) for the objective of scikit-learn's `LinearSVC(loss="hinge", C=C)`:
+1/2 (|w|^2 + b^2) + C sum_i max(0, 1 - s_i f(x_i)). The bias is regularised like a weight on a constant
+feature 1 (liblinear's intercept_scaling = 1). |f(x)| = 1 is the margin, so tau is in margin units.
 
-Dual form. With K = X X^T + 1 over the pool of candidates (X: the selected, scaled features) and
-dual variables 0 <= alpha_i <= C, w = sum_i alpha_i s_i x_i, b = sum_i alpha_i s_i, and the state keeps
-F = K (alpha s), the decision value of every pool sample, so a candidate's |f(x)| is a look-up and an
-update costs one row of K. A coordinate step on sample i (Hsieh et al. 2008, the dual solver of
-LinearSVC) sets alpha_i <- clip(alpha_i - (s_i F_i - 1) / K_ii, 0, C), the exact optimum along i.
+Dual, over the labelled samples only. The state holds w (m,), b and L slots, one per labelled sample
+in the order labelled: its dual variable 0 <= alpha <= C, label, decision value F, features Z (L, m) and
+the kernel K = Z Z^T + 1 (L, L) among them; w = sum alpha s z, b = sum alpha s. A coordinate step on
+slot i (Hsieh et al. 2008, the dual solver of LinearSVC) sets alpha_i <- clip(alpha_i - (s_i F_i - 1) /
+K_ii, 0, C), the exact optimum along i, and moves w (O(m)) and F (O(L), one row of K).
+
+Cost per run, n candidates, m features, L = max(n_bootstrap, last checkpoint) slots: memory
+O(L (m + L)) plus one flag per candidate for LASVM's draws; time O(m) per candidate read (f = w.z + b,
+computed when it arrives), O(L m) per labelled sample (its row of K), O(L + m) per coordinate step. The
+pool's features are read where they lie (`Pool`: one (N, d) array shared by every run), never copied.
+Learning stops once the last checkpoint's interaction is learnt: later steps change no reported model.
 
 Bootstrap: greedy coordinate steps on the bootstrap samples (the one with the largest gain
 PG_i^2 / K_ii, PG the projected dual gradient) until max |PG| < tol: trained to convergence.
@@ -17,20 +23,18 @@ PG_i^2 / K_ii, PG the projected dual gradient) until max |PG| < tol: trained to 
 Online rule (LASVM's PROCESS then REPROCESS, Bordes et al. 2005, for this bias-regularised dual): at
 each interaction the new sample joins the labelled set with alpha = 0 and takes one coordinate step,
 then `reprocess` greedy coordinate steps go to the labelled samples that violate the optimality
-conditions most. Each step costs O(pool) and keeps the dual feasible, so the model follows the batch
-SVM of the samples seen so far: with more features than labelled samples (the paper's regime: 2,500
-selected features, <= 500 labels) it ends on the batch SVM's training accuracy; on low-dimensional
-noisy data it trails it by a few points (tests/test_learner.py). optax does not fit here: its transforms
-are primal gradient steps, and plain online SGD on the primal stays several accuracy points behind the
-batch SVM after one pass.
+conditions most. With more features than labelled samples (the paper's regime: 2,500 selected
+features, <= 500 labels) it ends on the batch SVM's training accuracy; on low-dimensional noisy data it
+trails it by a few points (tests/test_learner.py). optax does not fit here: its transforms are primal
+gradient steps, and plain online SGD on the primal stays several accuracy points behind the batch SVM.
 
-Selection rules, for each step of the stream (each consumes one candidate of the pool):
+Selection rules (each consumes candidates of the ordering):
   CURIOUS: the next candidate of the ordering; interact if |f(x)| < tau (tau = inf: always; 0: never).
   RANDOM:  the next candidate of the ordering, always interact (the ordering is random; = tau = inf).
   LASVM:   of `lasvm_candidates` candidates drawn at random from the unused pool, the one with the
            smallest |f(x)| (LASVM's active selection); always interact.
-Bootstrap samples count as interactions. A checkpoint c (an interaction count) keeps a copy of alpha
-when the c-th interaction has been learnt; checkpoints at or below n_bootstrap hold the bootstrap
+Bootstrap samples count as interactions. A checkpoint c (an interaction count) keeps the model of the
+moment the c-th interaction has been learnt; checkpoints at or below n_bootstrap hold the bootstrap
 model; one never reached (the pool ran out) holds the final model and is flagged.
 """
 from __future__ import annotations
@@ -40,48 +44,81 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 CURIOUS, RANDOM, LASVM = 0, 1, 2
 RULES = {"curious": CURIOUS, "random": RANDOM, "lasvm": LASVM}
+_HI = jax.lax.Precision.HIGHEST
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class Gram:
-    """Kernel matrices K = X X^T + 1 of G pools and the one in use, so that many runs vmapped over
-    `which` share the matrices and read one row per step instead of a copy each.
+class Pool:
+    """The candidates, shared by every run and read where they lie.
 
-    K: (G, n, n) float32. which: () int32 in 0..G-1.
-    """
+    X: (N, d) float32 features. Y: (A, N) int32 labels in {0, 1} per action. orders: (O, n) int32 the
+    sample at each position of O orderings (the stream order)."""
 
-    K: jax.Array
-    which: jax.Array
+    X: jax.Array
+    Y: jax.Array
+    orders: jax.Array
 
     @classmethod
-    def of(cls, X: jax.Array, precision=jax.lax.Precision.HIGHEST) -> "Gram":
-        """The kernel of one pool X (n, m)."""
-        K = jnp.dot(X, X.T, precision=precision) + 1.0
-        return cls(K[None], jnp.zeros((), jnp.int32))
+    def of(cls, X: jax.Array, y: jax.Array) -> "Pool":
+        """One action, one ordering: the samples X (n, m) with labels y (n,) in the order given."""
+        return cls(jnp.asarray(X, jnp.float32), jnp.asarray(y, jnp.int32).reshape(1, -1),
+                   jnp.arange(X.shape[0], dtype=jnp.int32)[None])
 
-    def row(self, i: jax.Array) -> jax.Array:
-        return self.K[self.which, i]
+    @property
+    def n(self) -> int:
+        return self.orders.shape[1]
 
-    def diag(self) -> jax.Array:
-        return jnp.diagonal(self.K[self.which])
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Lane:
+    """What one run reads of a Pool: ordering `o`, action `a` (() int32), the selected features idx (m,)
+    int32, seen as (x - offset) / scale (each (m,) float32)."""
+
+    o: jax.Array
+    a: jax.Array
+    idx: jax.Array
+    offset: jax.Array
+    scale: jax.Array
+
+    @classmethod
+    def whole(cls, m: int) -> "Lane":
+        """Every feature of ordering 0 and action 0, as it is."""
+        return cls(jnp.int32(0), jnp.int32(0), jnp.arange(m, dtype=jnp.int32), jnp.zeros(m), jnp.ones(m))
+
+    def features(self, pool: Pool, p: jax.Array) -> jax.Array:
+        """(m,) features of stream position p."""
+        # One gather of m elements: slicing the (d,) row first copies all of it (8x slower under vmap).
+        return (pool.X[pool.orders[self.o, p], self.idx] - self.offset) / self.scale
+
+    def sign(self, pool: Pool, p: jax.Array) -> jax.Array:
+        """() float32 label +-1 of stream position p."""
+        return 2.0 * pool.Y[self.a, pool.orders[self.o, p]].astype(jnp.float32) - 1.0
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class SVMState:
-    """Dual state over a pool of n samples.
+    """The model and its L slots (labelled samples in the order labelled; the first `count` in use).
 
-    alpha: (n,) float32 dual variables in [0, C]. F: (n,) float32 decision values f(x) of the pool.
-    seen: (n,) bool labelled samples (bootstrap + interactions).
-    """
+    w: (m,), b: () the primal model. alpha: (L,) dual variables in [0, C]; s: (L,) labels +-1; F: (L,)
+    decision values; Z: (L, m) features; K: (L, L) kernel Z Z^T + 1; pos: (L,) int32 stream positions;
+    count: () int32 labelled samples."""
 
+    w: jax.Array
+    b: jax.Array
     alpha: jax.Array
+    s: jax.Array
     F: jax.Array
-    seen: jax.Array
+    Z: jax.Array
+    K: jax.Array
+    pos: jax.Array
+    count: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,14 +137,13 @@ class SVMConfig:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class StreamResult:
-    """One run over the stream, with Q checkpoints.
+    """R runs over the stream, Q checkpoints each (leading axis R).
 
-    snapshots: (Q, n) float32 alpha at each checkpoint (rebuilt after the loop from the logged changes:
-    the running alpha up to float rounding). reached: (Q,) bool the checkpoint's interaction
-    happened (else the snapshot is the final model). consumed: (Q,) int32 candidates used by then,
-    bootstrap included (final count if not reached). interactions, candidates: () int32 totals at the end.
-    final: the state at the end of the stream.
-    """
+    snapshots: (R, Q, L) alpha at each checkpoint (rebuilt from the logged coordinate changes: the
+    running alpha up to float rounding). reached: (R, Q) bool the checkpoint's interaction happened
+    (else the snapshot is the final model). consumed: (R, Q) int32 candidates used by then, bootstrap
+    included (final count if not reached). interactions, candidates: (R,) int32 totals when learning
+    stopped (the last checkpoint learnt, or the pool used up). final: the state then."""
 
     snapshots: jax.Array
     reached: jax.Array
@@ -117,26 +153,40 @@ class StreamResult:
     final: SVMState
 
 
-def _coordinate_step(gram: Gram, diag: jax.Array, s: jax.Array, C: float, state: SVMState,
-                     i: jax.Array, on: jax.Array) -> tuple[SVMState, jax.Array]:
-    """The state after the step on sample i (no change where `on` is False), and alpha_i's change."""
-    a = state.alpha[i]
-    new = jnp.clip(a - (s[i] * state.F[i] - 1.0) / diag[i], 0.0, C)
+def weights(res: StreamResult) -> tuple[jax.Array, jax.Array]:
+    """The checkpoints' primal models: w (R, Q, m) and b (R, Q); f(x) = z.w + b."""
+    sa = res.snapshots * res.final.s[:, None, :]
+    return jnp.einsum("rql,rlm->rqm", sa, res.final.Z, precision=_HI), sa.sum(-1)
+
+
+def slots_for(checkpoints: tuple[int, ...], n_bootstrap: int, n: int) -> int:
+    """L: the slots a run needs, the labelled samples up to its last checkpoint (at most the pool)."""
+    return int(min(n, max(n_bootstrap, max(checkpoints))))
+
+
+# ----------------------------------------------------------------------------------------------
+# One run's steps, straight-line code (vmapped over runs; the loops around them run all runs at once).
+
+def _coordinate_step(state: SVMState, C: float, i: jax.Array, on: jax.Array) -> tuple[SVMState, jax.Array]:
+    """The state after the step on slot i (no change where `on` is False), and alpha_i's change."""
+    a, si = state.alpha[i], state.s[i]
+    new = jnp.clip(a - (si * state.F[i] - 1.0) / state.K[i, i], 0.0, C)
     delta = jnp.where(on, new - a, 0.0)
-    return dataclasses.replace(state, alpha=state.alpha.at[i].add(delta),
-                               F=state.F + (delta * s[i]) * gram.row(i)), delta
+    ds = delta * si
+    return dataclasses.replace(state, alpha=state.alpha.at[i].add(delta), F=state.F + ds * state.K[i],
+                               w=state.w + ds * state.Z[i], b=state.b + ds), delta
 
 
-def _projected_gradient(state: SVMState, s: jax.Array, C: float) -> jax.Array:
-    g = s * state.F - 1.0
-    pg = jnp.where(state.alpha <= 0.0, jnp.minimum(g, 0.0), jnp.where(state.alpha >= C, jnp.maximum(g, 0.0), g))
-    return jnp.where(state.seen, pg, 0.0)
+def _projected_gradient(alpha, s, F, used, C):
+    g = s * F - 1.0
+    pg = jnp.where(alpha <= 0.0, jnp.minimum(g, 0.0), jnp.where(alpha >= C, jnp.maximum(g, 0.0), g))
+    return jnp.where(used, pg, 0.0)
 
 
 def _argmax(x: jax.Array) -> jax.Array:
     """jnp.argmax (first maximum) of a NaN-free (n,) vector, as a max over blocks then an argmax in the
     winning block: XLA CPU's argmax is a scalar (value, index) loop, a plain max vectorises, so under
-    the stream's vmap this is ~3x faster there. Blocks divide n where they can, as padding costs a copy."""
+    vmap this is ~3x faster there. Blocks divide n where they can, as padding costs a copy."""
     n = x.shape[0]
     block = next((b for b in range(128, 31, -1) if n % b == 0), 128)
     if n <= block:
@@ -148,112 +198,180 @@ def _argmax(x: jax.Array) -> jax.Array:
     return j * block + jnp.argmax(xb[j])
 
 
-def _greedy_step(gram, diag, s, C, state, on):
-    pg = _projected_gradient(state, s, C)
-    i = _argmax(pg * pg / diag)
-    state, delta = _coordinate_step(gram, diag, s, C, state, i, on)
+def _greedy_step(state: SVMState, C: float, on: jax.Array) -> tuple[SVMState, jax.Array, jax.Array]:
+    used = jnp.arange(state.alpha.shape[0]) < state.count
+    pg = _projected_gradient(state.alpha, state.s, state.F, used, C)
+    i = _argmax(pg * pg / jnp.diagonal(state.K))
+    state, delta = _coordinate_step(state, C, i, on)
     return state, i, delta
 
 
-def bootstrap(gram: Gram, y: jax.Array, n_bootstrap: jax.Array, cfg: SVMConfig) -> SVMState:
-    """Train to convergence on pool samples 0..n_bootstrap-1. y: (n,) labels in {0, 1}."""
-    s = 2.0 * jnp.asarray(y, jnp.float32) - 1.0
-    n = s.shape[0]
-    diag = gram.diag()
-    state = SVMState(jnp.zeros(n, jnp.float32), jnp.zeros(n, jnp.float32), jnp.arange(n) < n_bootstrap)
+def _label(state: SVMState, z, f, sign, p, on, C: float, reprocess: int):
+    """The candidate (features z (m,), decision f, label sign, stream position p) joins slot `count`
+    (where `on`), then PROCESS and REPROCESS steps. Returns the state, the slots stepped and their
+    alpha changes ((1 + reprocess,) each)."""
+    l = jnp.minimum(state.count, state.alpha.shape[0] - 1)
+    Z = state.Z.at[l].set(jnp.where(on, z, state.Z[l]))
+    row = jnp.dot(Z, z, precision=_HI) + 1.0
+    row = jnp.where(on, row, state.K[l])
+    state = dataclasses.replace(
+        state, Z=Z, K=state.K.at[l].set(row).at[:, l].set(row),
+        s=state.s.at[l].set(jnp.where(on, sign, state.s[l])), F=state.F.at[l].set(jnp.where(on, f, state.F[l])),
+        pos=state.pos.at[l].set(jnp.where(on, p, state.pos[l])), count=state.count + on)
+    state, delta = _coordinate_step(state, C, l, on)
+    changed, deltas = [l], [delta]
+    for _ in range(reprocess):
+        state, i, delta = _greedy_step(state, C, on)
+        changed.append(i)
+        deltas.append(delta)
+    return state, jnp.stack(changed), jnp.stack(deltas)
 
+
+def bootstrap(pool: Pool, lane: Lane, n_bootstrap: jax.Array, slots: int, cfg: SVMConfig) -> SVMState:
+    """Train to convergence on stream positions 0..n_bootstrap-1 of the lane's ordering; a state of
+    `slots` slots (L >= n_bootstrap). Vmappable over lanes and n_bootstrap."""
+    at = jnp.arange(slots)
+    used = at < n_bootstrap
+    p = jnp.where(used, at, 0)
+    Z = jax.vmap(lambda q: lane.features(pool, q))(p) * used[:, None]
+    s = jnp.where(used, jax.vmap(lambda q: lane.sign(pool, q))(p), 0.0)
+    K = jnp.dot(Z, Z.T, precision=_HI) + 1.0
+    diag = jnp.diagonal(K)
+
+    # The loop carries only alpha and F (O(L)): under vmap a while_loop selects its whole carry per step.
     def violated(carry):
-        state, step = carry
-        return (jnp.max(jnp.abs(_projected_gradient(state, s, cfg.C))) >= cfg.tol) & (step < cfg.bootstrap_steps)
+        alpha, F, step = carry
+        pg = _projected_gradient(alpha, s, F, used, cfg.C)
+        return (jnp.max(jnp.abs(pg)) >= cfg.tol) & (step < cfg.bootstrap_steps)
 
     def body(carry):
-        state, step = carry
-        return _greedy_step(gram, diag, s, cfg.C, state, jnp.bool_(True))[0], step + 1
+        alpha, F, step = carry
+        pg = _projected_gradient(alpha, s, F, used, cfg.C)
+        i = _argmax(pg * pg / diag)
+        delta = jnp.clip(alpha[i] - (s[i] * F[i] - 1.0) / diag[i], 0.0, cfg.C) - alpha[i]
+        return alpha.at[i].add(delta), F + (delta * s[i]) * K[i], step + 1
 
-    return jax.lax.while_loop(violated, body, (state, jnp.int32(0)))[0]
+    zero = jnp.zeros(slots, jnp.float32)
+    alpha, F, _ = jax.lax.while_loop(violated, body, (zero, zero, jnp.int32(0)))
+    sa = alpha * s
+    return SVMState(w=jnp.dot(sa, Z, precision=_HI), b=sa.sum(), alpha=alpha, s=s, F=F, Z=Z, K=K,
+                    pos=at.astype(jnp.int32), count=jnp.asarray(n_bootstrap, jnp.int32))
 
 
-def stream(gram: Gram, y: jax.Array, boot: SVMState, n_bootstrap: jax.Array, rule: jax.Array,
-           tau: jax.Array, key: jax.Array, checkpoints: tuple[int, ...], cfg: SVMConfig,
-           n_steps: int | None = None, rules: frozenset = frozenset(RULES.values())) -> StreamResult:
-    """Run the selection rule over pool samples n_bootstrap.. (in pool order) from the bootstrap model.
+def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: jax.Array, key: jax.Array,
+           checkpoints: tuple[int, ...], cfg: SVMConfig) -> StreamResult:
+    """R runs of the selection rule over their orderings, each from its bootstrap model (its stream
+    starts at position boot.count), all R side by side. Every array argument is batched along R.
 
-    y: (n,) labels in {0, 1}, revealed only on interaction. rule: () int32 (CURIOUS, RANDOM, LASVM).
-    tau: () float32 curiosity threshold (margin units). key: PRNG key (LASVM draws). checkpoints:
-    sorted interaction counts (static). n_steps: stream steps (static; default n - n_bootstrap, which
-    must then be static). rules: the rule codes that may occur (static), to trace only those.
-    """
-    s = 2.0 * jnp.asarray(y, jnp.float32) - 1.0
-    n = s.shape[0]
-    n_steps = n - int(n_bootstrap) if n_steps is None else n_steps
-    diag = gram.diag()
+    rule: (R,) the runs' rule codes (static: CURIOUS, RANDOM, LASVM), so that each rule's work is done
+    for its own runs only. tau: (R,) float32 curiosity threshold (margin units). key: (R,) PRNG keys
+    (LASVM draws). checkpoints: sorted interaction counts (static; learning stops at the last, or at L).
+
+    The loops run the R runs together (the loop condition: any run still learning; each run masks its
+    own updates row by row) rather than under vmap, whose while_loop would select the whole carry,
+    O(R L m), at every step."""
+    n, (R, L) = pool.n, boot.alpha.shape
     ckpt = jnp.asarray(checkpoints, jnp.int32)
-    used = jnp.arange(n) < n_bootstrap
-    nb = jnp.asarray(n_bootstrap, jnp.int32)
+    top = min(max(checkpoints), L)
+    nb = boot.count
+    rule = np.asarray(rule, np.int32)
+    active = np.flatnonzero(rule == LASVM)            # LASVM's runs pick among draws
+    ordered = np.flatnonzero(rule != LASVM)           # the others read their ordering
+    curious = jnp.asarray(rule[ordered] == CURIOUS)
+    look = jax.vmap(Lane.features, in_axes=(0, None, 0))
+    sign = jax.vmap(Lane.sign, in_axes=(0, None, 0))
+    label = jax.vmap(functools.partial(_label, C=cfg.C, reprocess=cfg.reprocess))
+    part = lambda tree, rows: jax.tree.map(lambda x: x[rows], tree)   # noqa: E731
+    m = boot.w.shape[1]
 
-    # The loop logs each step's coordinate changes instead of copying alpha (n,) into a checkpoint row
-    # per step: under vmap that copy is a scatter costing ~O(n) per cell and step; the log costs O(1).
-    def step(carry, t):
-        state, used, count, n_used = carry
-        p = n_bootstrap + t
-        valid = p < n
-        p = jnp.minimum(p, n - 1)
-        if LASVM in rules:
-            p_active, valid_active = _active_pick(jax.random.fold_in(key, t), used, state.F, cfg.lasvm_candidates)
-            p = jnp.where(rule == LASVM, p_active, p)
-            valid = jnp.where(rule == LASVM, valid_active, valid)
-        interact = valid & ((rule != CURIOUS) | (jnp.abs(state.F[p]) < tau))
-        used = used.at[p].set(used[p] | valid)
-        state = dataclasses.replace(state, seen=state.seen.at[p].set(state.seen[p] | interact))
-        state, delta = _coordinate_step(gram, diag, s, cfg.C, state, p, interact)
-        changed, deltas = [p], [delta]
-        for _ in range(cfg.reprocess):
-            state, i, delta = _greedy_step(gram, diag, s, cfg.C, state, interact)
-            changed.append(i)
-            deltas.append(delta)
-        # Every valid step consumes one unused candidate (stream order, or a draw from the free ones).
-        count, n_used = count + interact, n_used + valid
-        return (state, used, count, n_used), (jnp.stack(changed), jnp.stack(deltas), count, n_used)
+    def find(w, b, lanes, tau, p, live):
+        """Each live run's next candidate to interact with, from position p: (position, features,
+        decision, found); not found: the ordering ran out."""
+        def more(c):
+            p, _, _, found = c
+            return jnp.any(live & ~found & (p < n))
 
-    init = (boot, used, nb, nb)
-    (state, used, count, n_used), (changed, deltas, count_at, used_at) = jax.lax.scan(
-        step, init, jnp.arange(n_steps))
-    # Checkpoint q is reached at the first step whose count is ckpt[q] (counts rise by at most 1 a step);
-    # at or below n_bootstrap it is the bootstrap model (before step 0). Its snapshot is the bootstrap
-    # alpha plus every change up to that step: deltas go to the first checkpoint at or after their step
-    # (Q: none), then a cumulative sum over checkpoints.
-    reached = ckpt <= count
-    at_step = jnp.where(ckpt <= nb, -1, jnp.searchsorted(count_at, ckpt))
-    first_q = jnp.searchsorted(at_step, jnp.arange(n_steps))                # (n_steps,) in 0..Q
-    n_ckpt = ckpt.shape[0]
-    inc = jnp.zeros((n_ckpt + 1, n), jnp.float32).at[first_q[:, None], changed].add(deltas)
-    snaps = boot.alpha[None] + jnp.cumsum(inc[:n_ckpt], axis=0)
-    consumed = jnp.where(ckpt <= nb, nb, used_at[jnp.clip(at_step, 0, n_steps - 1)])
-    return StreamResult(
-        snapshots=jnp.where(reached[:, None], snaps, state.alpha[None]),
-        reached=reached,
-        consumed=jnp.where(reached, consumed, n_used),
-        interactions=count,
-        candidates=n_used,
-        final=state,
-    )
+        def step(c):
+            p, z, f, found = c
+            on = live & ~found & (p < n)
+            zq = look(lanes, pool, jnp.minimum(p, n - 1))
+            fq = jnp.einsum("rm,rm->r", w, zq, precision=_HI) + b
+            hit = on & (~curious | (jnp.abs(fq) < tau))
+            return (jnp.where(on & ~hit, p + 1, p), jnp.where(hit[:, None], zq, z), jnp.where(hit, fq, f),
+                    found | hit)
 
+        k = p.shape[0]
+        return jax.lax.while_loop(more, step, (p, jnp.zeros((k, m), jnp.float32), jnp.zeros(k, jnp.float32),
+                                               jnp.zeros(k, bool)))
 
-def _active_pick(key, used, F, lasvm_candidates):
-    """Of lasvm_candidates draws (with replacement) from the unused pool, the one with the smallest |f|."""
-    free = ~used
-    n_free = jnp.sum(free)
-    draws = jax.random.randint(key, (lasvm_candidates,), 0, jnp.maximum(n_free, 1))
-    picks = jnp.searchsorted(jnp.cumsum(free), draws + 1)
-    picks = jnp.minimum(picks, used.shape[0] - 1)
-    return picks[jnp.argmin(jnp.abs(F[picks]))], n_free > 0
+    def pick(w, b, lanes, used, keys):
+        """LASVM: of lasvm_candidates draws from the unused positions, the one with the smallest |f|."""
+        def one(lane, w, b, used, k):
+            free = ~used
+            n_free = jnp.sum(free)
+            draws = jax.random.randint(k, (cfg.lasvm_candidates,), 0, jnp.maximum(n_free, 1))
+            picks = jnp.minimum(jnp.searchsorted(jnp.cumsum(free), draws + 1), n - 1)
+            Zq = jax.vmap(lambda q: lane.features(pool, q))(picks)
+            fq = jnp.dot(Zq, w, precision=_HI) + b
+            j = jnp.argmin(jnp.abs(fq))
+            return picks[j], Zq[j], fq[j], n_free > 0
+        return jax.vmap(one)(lanes, w, b, used, keys)
 
+    def going(c):
+        return jnp.any(~c["done"])
 
-def primal(alpha: jax.Array, y: jax.Array, X: jax.Array, precision=jax.lax.Precision.HIGHEST):
-    """Primal weights of dual snapshots. alpha: (..., n); y: (n,) in {0, 1}; X: (n, m) the pool's
-    features. Returns w (..., m) and b (...,): f(x) = x.w + b."""
-    sa = alpha * (2.0 * jnp.asarray(y, jnp.float32) - 1.0)
-    return jnp.dot(sa, X, precision=precision), sa.sum(-1)
+    def body(c):
+        state, done = c["state"], c["done"]
+        p, z, f = c["p"], jnp.zeros((R, m), jnp.float32), jnp.zeros(R, jnp.float32)
+        on, n_used = jnp.zeros(R, bool), c["n_used"]
+        if ordered.size:
+            live = ~done[ordered]
+            q, zq, fq, found = find(state.w[ordered], state.b[ordered], part(lanes, ordered), tau[ordered],
+                                    p[ordered], live)
+            p, z, f = p.at[ordered].set(q), z.at[ordered].set(zq), f.at[ordered].set(fq)
+            on = on.at[ordered].set(live & found)
+            n_used = n_used.at[ordered].set(jnp.where(live, jnp.where(found, q + 1, n), n_used[ordered]))
+        if active.size:
+            live = ~done[active]
+            keys = jax.vmap(jax.random.fold_in, (0, None))(key[active], c["t"])
+            q, zq, fq, ok = pick(state.w[active], state.b[active], part(lanes, active), c["used"], keys)
+            take = live & ok
+            p, z, f = p.at[active].set(q), z.at[active].set(zq), f.at[active].set(fq)
+            on = on.at[active].set(take)
+            n_used = n_used.at[active].add(take)
+            rows = jnp.arange(active.size)
+            c = dict(c, used=c["used"].at[rows, q].set(c["used"][rows, q] | take))
+        slot = jnp.minimum(state.count, L - 1)
+        state, changed, deltas = label(state, z, f, sign(lanes, pool, jnp.minimum(p, n - 1)), p, on)
+        r = jnp.arange(R)
+        log = dict(changed=c["changed"].at[r, slot].set(jnp.where(on[:, None], changed, c["changed"][r, slot])),
+                   deltas=c["deltas"].at[r, slot].set(jnp.where(on[:, None], deltas, c["deltas"][r, slot])),
+                   consumed_at=c["consumed_at"].at[r, slot].set(jnp.where(on, n_used, c["consumed_at"][r, slot])))
+        # A run of the ordering goes on after its candidate; LASVM's keep no position.
+        nxt = jnp.asarray(rule != LASVM) & on
+        return dict(c, **log, state=state, p=jnp.where(nxt, p + 1, c["p"]), n_used=n_used,
+                    done=done | ~on | (state.count >= top), t=c["t"] + 1)
+
+    init = dict(state=boot, p=nb, n_used=nb, done=nb >= top, t=jnp.int32(0),
+                changed=jnp.zeros((R, L, 1 + cfg.reprocess), jnp.int32),
+                deltas=jnp.zeros((R, L, 1 + cfg.reprocess), jnp.float32), consumed_at=jnp.zeros((R, L), jnp.int32))
+    if active.size:
+        init["used"] = jnp.arange(n)[None] < nb[active][:, None]
+    out = jax.lax.while_loop(going, body, init)
+    final, count = out["state"], out["state"].count
+    # Slot l's changes (the interaction that made count l + 1) go to the first checkpoint at or after
+    # l + 1 (Q: none); the snapshots are the bootstrap alpha plus their cumulative sum.
+    n_q = len(checkpoints)
+    first_q = jnp.searchsorted(ckpt, jnp.arange(L) + 1)                          # (L,) in 0..Q
+    inc = jax.vmap(lambda ch, de: jnp.zeros((n_q + 1, L), jnp.float32).at[first_q[:, None], ch].add(de))(
+        out["changed"], out["deltas"])
+    snaps = boot.alpha[:, None] + jnp.cumsum(inc[:, :n_q], axis=1)
+    reached = ckpt[None] <= count[:, None]
+    at_ckpt = jnp.take_along_axis(out["consumed_at"], jnp.clip(ckpt - 1, 0, L - 1)[None].repeat(R, 0), axis=1)
+    consumed = jnp.where(ckpt[None] <= nb[:, None], nb[:, None], at_ckpt)
+    return StreamResult(snapshots=jnp.where(reached[..., None], snaps, final.alpha[:, None]), reached=reached,
+                        consumed=jnp.where(reached, consumed, out["n_used"][:, None]), interactions=count,
+                        candidates=out["n_used"], final=final)
 
 
 def fit_online(X: jax.Array, y: jax.Array, n_bootstrap: int, tau: float = 0.5, rule: str = "curious",
@@ -261,9 +379,10 @@ def fit_online(X: jax.Array, y: jax.Array, n_bootstrap: int, tau: float = 0.5, r
                cfg: SVMConfig = SVMConfig()) -> tuple[jax.Array, jax.Array, StreamResult]:
     """One run on a pool given in stream order: X (n, m) the selected (scaled) features, y (n,) in {0, 1}.
 
-    Returns w (m,), b () of the final model and the StreamResult (checkpoints default: n).
-    """
-    checkpoints = (X.shape[0],) if checkpoints is None else tuple(int(c) for c in checkpoints)
+    Returns w (m,), b () of the final model and the StreamResult with R = 1 (checkpoints default: n;
+    learning stops at the last)."""
+    n = X.shape[0]
+    checkpoints = (n,) if checkpoints is None else tuple(int(c) for c in checkpoints)
     key = jax.random.key(0) if key is None else key
     return _fit_online(jnp.asarray(X, jnp.float32), jnp.asarray(y), int(n_bootstrap), jnp.float32(tau),
                        RULES[rule], key, checkpoints, cfg)
@@ -271,9 +390,11 @@ def fit_online(X: jax.Array, y: jax.Array, n_bootstrap: int, tau: float = 0.5, r
 
 @functools.partial(jax.jit, static_argnames=("n_bootstrap", "rule", "checkpoints", "cfg"))
 def _fit_online(X, y, n_bootstrap, tau, rule, key, checkpoints, cfg):
-    gram = Gram.of(X)
-    boot = bootstrap(gram, y, n_bootstrap, cfg)
-    res = stream(gram, y, boot, n_bootstrap, jnp.int32(rule), tau, key, checkpoints, cfg,
-                 rules=frozenset({rule}))
-    w, b = primal(res.final.alpha, y, X)
-    return w, b, res
+    pool, lane = Pool.of(X, y), Lane.whole(X.shape[1])
+    boot = bootstrap(pool, lane, n_bootstrap, slots_for(checkpoints, n_bootstrap, X.shape[0]), cfg)
+    one = lambda x: jnp.asarray(x)[None]   # noqa: E731
+    res = stream(pool, jax.tree.map(one, lane), jax.tree.map(one, boot), (rule,), one(tau), key[None],
+                 checkpoints, cfg)
+    final = jax.tree.map(lambda x: x[0], res.final)
+    sa = final.alpha * final.s
+    return jnp.dot(sa, final.Z, precision=_HI), sa.sum(), res

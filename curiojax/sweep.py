@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from curiojax.errors import ConfigError
-from curiojax import config as cf
+from curiojax import batch_svm, config as cf
 from curiojax import datafile, grid, learner, parts as part_files, scores
 from curiojax.grid import LearnData, run_grid
 from curiojax.io import device_info, package_versions, write_text_atomic
@@ -383,22 +383,25 @@ def ceiling_table(ceiling: dict, majority: np.ndarray, actions: tuple[int, ...],
 # ----------------------------------------------------------------------------------------------
 # The ceiling: the learner's pipeline with every training candidate labelled.
 
+CEILING_PASSES = 3000   # the batch solver's budget of passes over the pool (`batch_svm.fit`)
+
+
 def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm: learner.SVMConfig,
                   scaling: str = "none") -> dict:
     """The batch linear SVM of each action trained on ALL n training candidates, scored on the test set.
 
     The same pipeline as one cell of the grid with n_bootstrap = n: ReliefF (k neighbours) on the whole
     pool picks the top-m features, scaled as the grid's `scaling` says ("bootstrap" and "pool": with the
-    pool's mean and std, the pool being this cell's bootstrap set), and the learner's dual
-    solver (`learner.bootstrap`: LinearSVC's hinge objective with C) is run to convergence
-    (max |projected gradient| < svm.tol, at most 100 n coordinate steps; `converged` says which).
+    pool's mean and std, the pool being this cell's bootstrap set), and LinearSVC's hinge objective with
+    C is solved by dual coordinate descent with shrinking (`batch_svm.fit`: max PG - min PG < svm.tol,
+    at most CEILING_PASSES passes; `converged` says which). Memory O(n m) for the selected features;
+    ReliefF on the whole pool takes O(n^2 d) time (bounded memory): the ceiling's cost at large n.
     Returns arrays over the actions: accuracy, balanced_accuracy, auc, train_accuracy (float32,
     fractions), converged (bool), decision (A, n_test) the test samples' decision values (margin units);
     and features (m)."""
     idx = jnp.asarray(actions)
-    n = data.X_train.shape[0]
-    svm = dataclasses.replace(svm, bootstrap_steps=max(svm.bootstrap_steps, 100 * n))
-    acc, train, conv, f = _ceiling(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx], m, k, svm, scaling)
+    acc, train, conv, f = _ceiling(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx], m, k, svm,
+                                   scaling)
     f, y_test = np.asarray(f), np.asarray(data.y_test)[np.asarray(actions)]
     other = [scores.scores(y, v) for y, v in zip(y_test, f)]
     return dict(accuracy=np.asarray(acc),
@@ -411,22 +414,17 @@ def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm
 def _ceiling(X, Y, X_test, Y_test, m, k, svm, scaling):
     """X: (n, d), Y: (A, n), X_test: (n_test, d), Y_test: (A, n_test). The grid's stages with the whole
     pool as the bootstrap set: "bootstrap" and "pool" scaling agree here."""
-    n = X.shape[0]
     tops = grid.select_features(X, Y, k, m)                                   # (A, m)
-    XT, XT_test, boot = X.T, X_test.T, jnp.full(n, 1.0 / n, X.dtype)
+    offset, scale = grid.pool_stats(X, "pool" if scaling == "bootstrap" else scaling)
 
-    def one(args):
-        top, y, y_test = args
-        Zp, Zt, K = grid.prepare(XT, XT_test, top, boot, scaling, precision=jax.lax.Precision.HIGHEST)
-        state = learner.bootstrap(learner.Gram(K[None], jnp.zeros((), jnp.int32)), y, n, svm)
-        s = 2.0 * y.astype(jnp.float32) - 1.0
-        g = s * state.F - 1.0
-        pg = jnp.where(state.alpha <= 0, jnp.minimum(g, 0), jnp.where(state.alpha >= svm.C, jnp.maximum(g, 0), g))
-        alpha = state.alpha[None]
-        f_test = grid.decision(Zp, Zt, y, alpha)[0]
-        return (jnp.mean((f_test > 0) == (y_test == 1)), grid.accuracy(Zp, Zp, y, y, alpha)[0],
-                jnp.max(jnp.abs(pg)) < svm.tol, f_test)
+    def one(top, y, y_test):
+        off, sc = offset[top], scale[top]
+        Z, Zt = (X[:, top] - off) / sc, (X_test[:, top] - off) / sc
+        fit = batch_svm.fit(Z, y, svm.C, svm.tol, CEILING_PASSES, jax.random.key(0))
+        f_test = jnp.dot(Zt, fit.w, precision=jax.lax.Precision.HIGHEST) + fit.b
+        f_train = jnp.dot(Z, fit.w, precision=jax.lax.Precision.HIGHEST) + fit.b
+        return (jnp.mean((f_test > 0) == (y_test == 1)), jnp.mean((f_train > 0) == (y == 1)), fit.converged,
+                f_test)
 
-    # vmapped, not mapped: the solver's while_loop is a sequential chain of small steps (latency-bound on
-    # an accelerator), so the actions run side by side, until the slowest has converged.
-    return jax.vmap(one)((tops, Y, Y_test))
+    # vmapped: the solver's loops are sequential chains of small steps, so the actions run side by side.
+    return jax.vmap(one)(tops, Y, Y_test)

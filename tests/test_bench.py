@@ -29,11 +29,18 @@ def test_bench_physics_c_times_old_and_new_engines_on_the_same_episodes(tmp_path
 
 
 def test_bench_learn_pool_measures_each_size_in_its_own_process(tmp_path):
-    """`bench learn --pool`: time and peak memory per pool size, each n in a child process; an n whose
-    memory estimate exceeds --max-gb is reported as not run, not attempted."""
-    assert cli.main(["bench", "learn", "--pool", "300", "200000", "--max-gb", "4", "--out-dir", str(tmp_path),
-                     "--tag", "t"]) == 0
+    """`bench learn --pool`: time and peak memory per pool size for today's solver and the baseline
+    revision's (unpacked from git), each in a child process; an n whose memory estimate exceeds --max-gb
+    is reported as not run, not attempted: the baseline's n x n Gram at n = 20,000, not today's."""
+    assert cli.main(["bench", "learn", "--pool", "300", "20000", "--max-gb", "1", "--out-dir", str(tmp_path),
+                     "--tag", "t", "--features", "60", "--n-select", "20", "--n-test", "200"]) == 0
     out = json.loads((tmp_path / "learn-pool-t.json").read_text())
-    small, big = out["rows"]
-    assert small["run"] and small["n"] == 300 and small["warm_s"] > 0 and small["peak_rss_gb"] > 0.05
-    assert not big["run"] and big["estimate_gb"] > 4 and "max-gb" in big["reason"]
+    assert out["solvers"] == ["today", "baseline 3aafa25"] and out["sizes"]["n_features"] == 60
+    rows = {(r["solver"], r["n"]): r for r in out["rows"]}
+    for solver in out["solvers"]:
+        small = rows[solver, 300]
+        assert small["run"] and small["warm_s"] > 0 and small["peak_rss_gb"] > 0.05, small
+        assert 0.5 < small["mean_accuracy_at_400"] <= 1
+    assert rows["today", 20000]["run"] and rows["today", 20000]["estimate_gb"] < 1
+    big = rows["baseline 3aafa25", 20000]
+    assert not big["run"] and big["estimate_gb"] > 1 and "max-gb" in big["reason"]

@@ -51,8 +51,11 @@ def test_cells_that_must_agree(result):
     assert (np.asarray(result.interactions[:, :, 2]) == 40).all()
     assert (acc[:, :, 2] == acc[:, :, 2, :1]).all()
     assert not np.asarray(result.reached[:, :, 2, 1:]).any()
-    # Every rule but tau = 0 uses the whole pool.
-    assert (np.asarray(result.candidates) == 300).all()
+    # Learning stops at the last checkpoint (150): the always-interacting rules stop there, one candidate
+    # per interaction; the curious ones read the whole pool before reaching it (or never do: tau = 0).
+    cand, inter = np.asarray(result.candidates), np.asarray(result.interactions)
+    assert (cand[:, :, 3:] == 150).all() and (inter[:, :, 3:] == 150).all()
+    assert (cand[:, :, :3] == 300).all() and (inter[:, :, :3] < 150).all()
     consumed = np.asarray(result.consumed)
     assert (consumed[:, :, 3] == np.maximum(np.array(CFG.score_at), 40)).all()
     assert (consumed[:, :, 0] >= np.array(CFG.score_at)).all()

@@ -352,3 +352,29 @@ def test_density_sets_the_objects_and_cannot_be_given_with_them():
         config.parse("[data]\ndensity = 3.3\nobjects = 30\n")
     with pytest.raises(ConfigError, match="data.turn_clearance"):
         config.parse("[data]\nturn_clearance = -1\n")
+
+
+@pytest.mark.parametrize("scaling", ["none", "pool"])
+def test_ceiling_is_linear_svc_on_all_candidates(scaling):
+    """The batch ceiling is LinearSVC (hinge, C = 1) on the selected features of every candidate, also on
+    raw features of scales from 0.01 to 30 (where a greedy dual solver stalls before its tolerance)."""
+    from sklearn.svm import LinearSVC
+    from curiojax import grid, learner
+    rng = np.random.default_rng(4)
+    n, n_test, d, m = 600, 300, 40, 15
+    X = rng.normal(size=(n + n_test, d)).astype(np.float32)
+    y = (X[:, :5].sum(1) + 0.8 * rng.normal(size=n + n_test) > 0).astype(np.int32)[None]
+    scales = (10.0 ** rng.uniform(-2.0, 1.5, d)).astype(np.float32)
+    X = X * scales + 3 * scales
+    data = LearnData.create(X[:n], y[:, :n], X[n:], y[:, n:])
+    out = sweep.batch_ceiling(data, (0,), m, 10, learner.SVMConfig(), scaling)
+    assert bool(out["converged"][0])
+    top = np.asarray(grid.select_features(data.X_train, data.y_train, 10, m))[0]
+    Z, Zt = X[:n, top], X[n:, top]
+    if scaling == "pool":
+        Z, Zt = (Z - Z.mean(0)) / Z.std(0), (Zt - Z.mean(0)) / Z.std(0)
+    ref = LinearSVC(C=1.0, loss="hinge", tol=1e-8, max_iter=10_000_000).fit(Z, y[0, :n])
+    f_ref = ref.decision_function(Zt)
+    assert np.mean((out["decision"][0] > 0) == (f_ref > 0)) >= 0.99
+    np.testing.assert_allclose(out["decision"][0], f_ref, atol=0.05 * np.abs(f_ref).max())
+    assert abs(float(out["accuracy"][0]) - ref.score(Zt, y[0, n:])) <= 2 / n_test

@@ -30,7 +30,10 @@ QUICK = dict(n_pool=400, n_test=200, n_features=600, n_select=100, n_actions=2, 
 def synthetic(n_pool: int, n_test: int, n_features: int, n_actions: int, seed: int = 0):
     """Features (n, d) float32 and labels (A, n): each action thresholds a noisy sum of 20 features."""
     rng = np.random.default_rng(seed)
-    X = rng.normal(size=(n_pool + n_test, n_features)).astype(np.float32)
+    # Drawn in blocks of rows (the same numbers as one draw), so that no float64 copy of X is ever whole.
+    X = np.empty((n_pool + n_test, n_features), np.float32)
+    for i in range(0, len(X), 4096):
+        X[i:i + 4096] = rng.normal(size=(len(X[i:i + 4096]), n_features))
     cols = rng.choice(n_features, size=(n_actions, 20), replace=False)
     y = np.stack([(X[:, c].sum(1) + 2.0 * rng.normal(size=len(X)) > 0) for c in cols]).astype(np.int32)
     return X[:n_pool], y[:, :n_pool], X[n_pool:], y[:, n_pool:]

@@ -1,19 +1,23 @@
-"""`curiojax bench learn --pool N [N ...]`: the learner's time and peak memory against the pool size n.
+"""`curiojax bench learn --pool N [N ...]`: the learner's time and peak memory against the pool size n,
+today's solver beside a baseline revision's, in one run.
 
-Each n runs in its own process (`python -m curiojax.benchmarks.learn_pool N ...`), so that its peak
-resident memory (`ru_maxrss`) is its own: the paper's nine cells on synthetic data (`learn.synthetic`:
-d = 300 features, m = 100 selected, 1,000 test samples; 1 action and 1 ordering unless given), compiled
-and run once, then run again (warm). Beside each measurement, `grid.bytes_per_ordering`'s estimate; an n
-whose estimate exceeds `--max-gb` is reported as not run. Today's solver keeps an n x n Gram per
-(action, bootstrap size): its memory grows as n squared (the learner issue's baseline).
-Writes results/bench/learn-pool-<tag>.json.
+Each (solver, n) runs in its own process (`python -m curiojax.benchmarks.learn_pool N ...`), so that its
+peak resident memory (`ru_maxrss`) is its own: the paper's nine cells on synthetic data
+(`learn.synthetic`: d features, m selected, n_test test samples; A actions, O orderings; by default
+d = 300, m = 100, 1,000, 1, 1), compiled and run once, then run again (warm). The baseline is the
+package as it was at a git revision (default `BASELINE`: the last with the n x n Gram solver), unpacked
+with `git archive` into a temporary folder and run the same way; an n whose estimate (that revision's
+`grid.bytes_per_ordering`) exceeds `--max-gb` is reported, not run. Writes
+results/bench/learn-pool-<tag>.json.
 """
 from __future__ import annotations
 
 import json
+import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -21,6 +25,8 @@ from types import SimpleNamespace
 from curiojax.io import device_info, write_text_atomic
 
 SIZES = dict(n_features=300, n_select=100, n_test=1000, actions=1, orderings=1)
+BASELINE = "3aafa25"   # the dual solver with an n x n Gram per (action, bootstrap size)
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def measure(n: int, n_features: int, n_select: int, n_test: int, actions: int, orderings: int) -> dict:
@@ -30,49 +36,79 @@ def measure(n: int, n_features: int, n_select: int, n_test: int, actions: int, o
     from curiojax.grid import PAPER_CELLS, GridConfig, LearnData, run_grid
     X, y, Xt, yt = synthetic(n, n_test, n_features, actions)
     data = LearnData.create(X, y, Xt, yt)
+    del X, Xt
     cfg = GridConfig(cells=PAPER_CELLS, orderings=orderings, n_select=n_select)
     t0 = time.perf_counter()
     jax.block_until_ready(run_grid(data, cfg, jax.random.key(0)))
     cold = time.perf_counter() - t0
     t0 = time.perf_counter()
-    jax.block_until_ready(run_grid(data, cfg, jax.random.key(1)))
+    res = jax.block_until_ready(run_grid(data, cfg, jax.random.key(1)))
     warm = time.perf_counter() - t0
-    return dict(n=n, cold_s=cold, warm_s=warm, peak_rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20)
+    return dict(n=n, cold_s=cold, warm_s=warm, peak_rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+                mean_accuracy_at_400=float(res.accuracy[..., -1].mean()))
 
 
 def estimate_gb(n: int, n_features: int, n_select: int, n_test: int, actions: int, orderings: int) -> float:
-    """`grid.bytes_per_ordering` times the orderings, without building the data (GB)."""
+    """`grid.bytes_per_ordering` times the orderings, plus the data, without building it (GB)."""
     import jax
     from curiojax.grid import PAPER_CELLS, GridConfig, bytes_per_ordering
     shapes = SimpleNamespace(y_train=jax.ShapeDtypeStruct((actions, n), "int32"),   # only the shapes are read
                              X_test=jax.ShapeDtypeStruct((n_test, n_features), "float32"))
-    return orderings * bytes_per_ordering(shapes, GridConfig(cells=PAPER_CELLS, n_select=n_select)) / 2**30
+    cfg = GridConfig(cells=PAPER_CELLS, orderings=orderings, n_select=n_select)
+    data = 4 * (n + 2 * n_test) * n_features
+    return (orderings * bytes_per_ordering(shapes, cfg) + data) / 2**30
+
+
+def _child(tree: Path, fn: str, args: list[str], timeout_s: int) -> tuple[bool, dict | str]:
+    """Runs `fn` of this file in a fresh process that imports the package of `tree` (today's or the
+    baseline's): the same measurement for both solvers."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    child = subprocess.run([sys.executable, __file__, fn, *args], capture_output=True, text=True, timeout=timeout_s,
+                           env=env, cwd=tree)
+    if child.returncode == 0:
+        return True, json.loads(child.stdout.strip().splitlines()[-1])
+    return False, (child.stderr.strip().splitlines() or ["(no message)"])[-1][:200]
+
+
+def _unpack(rev: str, into: str) -> Path | None:
+    """The package at git revision `rev` under `into`; None (and why on stderr) when git cannot."""
+    try:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "curiojax"], capture_output=True,
+                                 check=True).stdout
+        subprocess.run(["tar", "-x", "-C", into], input=archive, check=True, capture_output=True)
+    except (OSError, subprocess.CalledProcessError) as e:
+        print(f"baseline {rev}: not available ({' '.join(str(e).split())[:160]})", file=sys.stderr)
+        return None
+    return Path(into)
 
 
 def run(pools: list[int], out_dir: str = "results/bench", tag: str | None = None, max_gb: float = 16.0,
-        timeout_s: int = 1800, **sizes) -> int:
-    sizes = dict(SIZES, **sizes)
-    rows = []
+        timeout_s: int = 3600, baseline: str | None = BASELINE, **sizes) -> int:
+    sizes = dict(SIZES, **{k: v for k, v in sizes.items() if v is not None})
     path = Path(out_dir) / f"learn-pool-{tag or 'cpu'}.json"
-    for n in pools:
-        est = estimate_gb(n, **sizes)
-        if est > max_gb:
-            rows.append(dict(n=n, run=False, estimate_gb=est, reason=f"estimate above --max-gb {max_gb:g}"))
-        else:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        old = _unpack(baseline, tmp) if baseline not in (None, "none") else None
+        solvers = [("today", ROOT)] + ([(f"baseline {baseline}", old)] if old else [])
+        for n in pools:
             args = [str(n)] + [str(sizes[k]) for k in SIZES]
-            child = subprocess.run([sys.executable, "-m", "curiojax.benchmarks.learn_pool", *args],
-                                   capture_output=True, text=True, timeout=timeout_s)
-            if child.returncode == 0:
-                rows.append(dict(json.loads(child.stdout.strip().splitlines()[-1]), run=True, estimate_gb=est))
-            else:
-                rows.append(dict(n=n, run=False, estimate_gb=est, reason=child.stderr.strip().splitlines()[-1][:200]))
-        print(json.dumps(rows[-1]), flush=True)
-        write_text_atomic(path, json.dumps(dict(benchmark="learn-pool", solver="dual with an n x n Gram (today's)",
-                                                device=device_info(), sizes=sizes, cells=9, rows=rows), indent=1))
+            for name, cwd in solvers:
+                ok, est = _child(cwd, "estimate_gb", args, timeout_s)
+                row = dict(solver=name, n=n, estimate_gb=est if ok else None)
+                if ok and est > max_gb:
+                    row.update(run=False, reason=f"estimate above --max-gb {max_gb:g}")
+                else:
+                    ok, out = _child(cwd, "measure", args, timeout_s)
+                    row.update(dict(out, run=True) if ok else dict(run=False, reason=out))
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+                write_text_atomic(path, json.dumps(dict(
+                    benchmark="learn-pool", solvers=[s for s, _ in solvers], device=device_info(), sizes=sizes,
+                    cells=9, rows=rows), indent=1))
     print(f"wrote {path}")
     return 0
 
 
 if __name__ == "__main__":
-    n, *rest = (int(a) for a in sys.argv[1:])
-    print(json.dumps(measure(n, *rest)))
+    fn, *numbers = sys.argv[1:]
+    print(json.dumps(dict(measure=measure, estimate_gb=estimate_gb)[fn](*(int(a) for a in numbers))))

@@ -16,5 +16,8 @@ def main(args) -> int:
         kwargs.update(batches=args.batches, engines=args.engine)
     if args.name == "learn" and args.pool:
         from curiojax.benchmarks import learn_pool
-        return learn_pool.run(args.pool, args.out_dir, args.tag, max_gb=args.max_gb)
+        return learn_pool.run(args.pool, args.out_dir, args.tag, max_gb=args.max_gb,
+                              baseline=args.baseline or learn_pool.BASELINE, n_features=args.features,
+                              n_select=args.n_select, n_test=args.n_test, actions=args.actions,
+                              orderings=args.orderings)
     return module.run(**kwargs)

@@ -4,7 +4,7 @@
 y_train (A, n) in {0, 1} as the paper and `grid` do: a random ordering of the pool; ReliefF (k = neighbours)
 on its first n_bootstrap samples picks the top m features per action; the features are scaled as
 `grid.GridConfig.scaling` says (`grid.scale_stats`); the online SVM with the curiosity band runs over the rest
-of the ordering (`learner.fit_online`), its weights taken in the primal (`learner.primal`).
+of the ordering (`learner.fit_online`, which stops at the budget).
 `Classifiers.decision(x)` maps one feature vector (F,) to (A,) decision values (margin units); an action is
 afforded when its value is > 0 (the learner's convention: traversable = 1 = the positive side).
 `save_classifiers` / `load_classifiers` keep them in a pickle-free npz (CLASSIFIERS_FILE).
@@ -104,11 +104,8 @@ def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float
         ckpt = None if budget is None else (budget,)
         w, b, res = learner.fit_online(Zs, yp[a], n_bootstrap, tau, rule, jax.random.fold_in(k_learn, a), ckpt, svm)
         if budget is not None:  # the model when the budget-th interaction was learnt (or the final one)
-            w, b = learner.primal(res.snapshots[0], yp[a], jnp.asarray(Zs))
-            info["budget_reached"].append(bool(res.reached[0]))
-            info["interactions"].append(int(min(budget, int(res.interactions))))
-        else:
-            info["interactions"].append(int(res.interactions))
+            info["budget_reached"].append(bool(res.reached[0, 0]))
+        info["interactions"].append(int(res.interactions[0]))
         for f, v in (("index", top), ("mean", mu), ("std", sd), ("w", w), ("b", b)):
             out[f].append(np.asarray(v))
     c = Classifiers(index=jnp.asarray(np.stack(out["index"]), jnp.int32),

@@ -1,0 +1,184 @@
+"""The batch dual coordinate descent SVM against scikit-learn's LinearSVC and against its own optimality
+conditions, computed here in float64 numpy from the returned (w, b, alpha)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from curiojax import batch_svm
+
+C = 1.0
+
+
+def _gaussian(n=1000, m=20, noise=0.5, scale=0.3, seed=0):
+    """Normal features (standard deviation `scale`), labels of a noisy linear rule: n > m and not
+    separable."""
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, m)).astype(np.float32)
+    y = (X @ rng.normal(size=m) / np.sqrt(m) + noise * rng.normal(size=n) > 0).astype(np.int32)
+    return X * np.float32(scale), y
+
+
+def _raw(n=1000, seed=0):
+    """Raw features of very different scales: counts in [0, 3], fractions ~0.01 and values in [0, 1]."""
+    rng = np.random.default_rng(seed)
+    counts = rng.integers(0, 4, size=(n, 4)).astype(np.float32)
+    fractions = rng.uniform(0.0, 0.02, size=(n, 4)).astype(np.float32)
+    unit = rng.uniform(0.0, 1.0, size=(n, 4)).astype(np.float32)
+    score = ((counts - 1.5) @ rng.normal(size=4) + (fractions - 0.01) / 0.006 @ rng.normal(size=4)
+             + (unit - 0.5) / 0.3 @ rng.normal(size=4))
+    y = (score + rng.normal(size=n) > 0).astype(np.int32)
+    return np.concatenate([counts, fractions, unit], axis=1), y
+
+
+def _primal(X, y, w, b):
+    s = 2.0 * y - 1.0
+    return 0.5 * (w @ w + b * b) + C * np.maximum(0.0, 1.0 - s * (X.astype(np.float64) @ w + b)).sum()
+
+
+def _dual(X, y, alpha):
+    beta = alpha * (2.0 * y - 1.0)
+    v = X.astype(np.float64).T @ beta
+    return alpha.sum() - 0.5 * (v @ v + beta.sum() ** 2)
+
+
+def _projected_gradient(X, y, w, b, alpha):
+    G = (2.0 * y - 1.0) * (X.astype(np.float64) @ w + b) - 1.0
+    return np.where(alpha <= 0.0, np.minimum(G, 0.0), np.where(alpha >= C, np.maximum(G, 0.0), G))
+
+
+def _numpy(res):
+    return {f: np.asarray(getattr(res, f), np.float64) for f in ("w", "b", "alpha", "gap")}
+
+
+def _linear_svc(X, y):
+    svm = pytest.importorskip("sklearn.svm")
+    ref = svm.LinearSVC(C=C, loss="hinge", tol=1e-6, max_iter=1_000_000).fit(X, y)
+    return ref.coef_[0].astype(np.float64), float(ref.intercept_[0])
+
+
+@pytest.fixture(scope="module")
+def gaussian():
+    X, y = _gaussian()
+    return X, y, batch_svm.fit(X, y, C, 1e-4, 200_000, jax.random.key(0))
+
+
+@pytest.fixture(scope="module")
+def raw():
+    X, y = _raw()
+    return X, y, batch_svm.fit(X, y, C, 1e-3, 200_000, jax.random.key(1))
+
+
+def test_matches_linear_svc(gaussian):
+    X, y, res = gaussian
+    w_ref, b_ref = _linear_svc(X, y)
+    r = _numpy(res)
+    assert bool(res.converged)
+    # the primal solution is unique; at tol = 1e-4 it is within ~1e-4 of LinearSVC's (|w| ~ 3)
+    assert np.abs(r["w"] - w_ref).max() < 1e-3
+    assert abs(r["b"] - b_ref) < 1e-3
+    assert np.mean((X @ r["w"] + r["b"] > 0) == (X @ w_ref + b_ref > 0)) >= 0.99
+    p, p_ref = _primal(X, y, r["w"], r["b"]), _primal(X, y, w_ref, b_ref)
+    assert abs(p - p_ref) <= 1e-3 * p_ref
+    assert 0.75 < np.mean((X @ r["w"] + r["b"] > 0) == y) < 1.0  # not separable: a real soft margin
+
+
+def test_converges_on_raw_badly_scaled_features(raw):
+    X, y, res = raw
+    assert bool(res.converged) and int(res.passes) < 200_000
+    w_ref, b_ref = _linear_svc(X, y)
+    r = _numpy(res)
+    p, p_ref = _primal(X, y, r["w"], r["b"]), _primal(X, y, w_ref, b_ref)
+    assert abs(p - p_ref) <= 1e-3 * p_ref
+    assert np.mean((X @ r["w"] + r["b"] > 0) == (X @ w_ref + b_ref > 0)) >= 0.99
+
+
+@pytest.mark.parametrize("case,tol", [("gaussian", 1e-4), ("raw", 1e-3)])
+def test_kkt_and_duality_gap(case, tol, request):
+    X, y, res = request.getfixturevalue(case)
+    assert bool(res.converged)
+    r = _numpy(res)
+    alpha = r["alpha"]
+    assert alpha.min() >= 0.0 and alpha.max() <= C
+    assert 0 < np.sum((alpha > 0) & (alpha < C)) and 0 < np.sum(alpha == C)  # free and bounded SVs
+    # w, b are the primal image of alpha (up to float32 rounding of the running updates)
+    beta = alpha * (2.0 * y - 1.0)
+    assert np.abs(r["w"] - X.astype(np.float64).T @ beta).max() < 1e-4 * max(1.0, np.abs(r["w"]).max())
+    assert abs(r["b"] - beta.sum()) < 1e-4 * max(1.0, abs(r["b"]))
+    # optimality: the criterion holds during the last pass; at the returned point it is re-evaluated
+    # (the returned gap) and may exceed tol by the last steps' moves
+    PG = _projected_gradient(X, y, r["w"], r["b"], alpha)
+    gap = max(PG.max(), 0.0) - min(PG.min(), 0.0)
+    assert gap == pytest.approx(r["gap"], abs=1e-5)
+    assert gap <= 2 * tol
+    # weak duality and the bound P - D <= C sum |PG| (exact when w = Z^T alpha s)
+    p, d = _primal(X, y, r["w"], r["b"]), _dual(X, y, alpha)
+    assert -1e-6 * p <= p - d <= C * np.abs(PG).sum() + 1e-5 * p
+    assert p - d <= 1e-3 * p
+
+
+FIELDS = ("w", "b", "alpha", "converged", "passes", "gap")
+
+
+@pytest.fixture(scope="module")
+def two_problems():
+    """Two label vectors on the same features that need different numbers of passes, and their fits."""
+    X, y1 = _gaussian(noise=0.5, seed=1)
+    _, y2 = _gaussian(noise=1.5, seed=2)
+    k1, k2 = jax.random.key(3), jax.random.key(4)
+    a = batch_svm.fit(X, y1, C, 1e-3, 100_000, k1)
+    b = batch_svm.fit(X, y2, C, 1e-3, 100_000, k2)
+    assert bool(a.converged) and bool(b.converged) and int(a.passes) != int(b.passes)
+    return X, (y1, y2), (k1, k2), (a, b)
+
+
+def _same(x, y):
+    for f in FIELDS:
+        assert np.array_equal(np.asarray(getattr(x, f)), np.asarray(getattr(y, f))), f
+
+
+def _stack(*fits):
+    return batch_svm.BatchFit(**{f: np.stack([np.asarray(getattr(r, f)) for r in fits]) for f in FIELDS})
+
+
+def test_deterministic_for_a_fixed_key(two_problems):
+    X, (y1, _), (k1, k2), (a, _) = two_problems
+    _same(batch_svm.fit(X, y1, C, 1e-3, 100_000, k1), a)  # bit for bit
+    other = batch_svm.fit(X, y1, C, 1e-3, 100_000, k2)
+    assert not np.array_equal(np.asarray(other.alpha), np.asarray(a.alpha))  # the key sets the orders
+
+
+def test_vmap_equals_separate_calls(two_problems):
+    X, (y1, y2), (k1, k2), (a, b) = two_problems
+    Y, keys = jnp.stack([y1, y2]), jnp.stack([k1, k2])
+    vmapped = jax.vmap(batch_svm.fit, in_axes=(None, 0, None, None, None, 0))(X, Y, C, 1e-3, 100_000, keys)
+    _same(vmapped, _stack(a, b))  # bit for bit, though the two stop after different numbers of passes
+    _same(batch_svm.fit_many(X, Y, C, 1e-3, 100_000, keys), _stack(a, b))
+
+
+def test_vmap_over_features_too(two_problems):
+    X, (y1, y2), (k1, k2), (a, _) = two_problems
+    X2 = X[::-1].copy()
+    c = batch_svm.fit(X2, y2, C, 1e-3, 100_000, k2)
+    both = jax.vmap(batch_svm.fit, in_axes=(0, 0, None, None, None, 0))(
+        jnp.stack([X, X2]), jnp.stack([y1, y2]), C, 1e-3, 100_000, jnp.stack([k1, k2]))
+    _same(both, _stack(a, c))
+
+
+def test_max_passes_reached_is_not_converged():
+    X, y = _gaussian()
+    res = batch_svm.fit(X, y, C, 1e-3, 3, jax.random.key(0))
+    assert not bool(res.converged) and int(res.passes) == 3
+    assert float(res.gap) > 1e-3
+    assert np.asarray(res.alpha).max() > 0.0
+    # no pass at all: alpha = 0, w = 0, every G = -1, so the criterion (0 included) reads 1, not 0
+    res = batch_svm.fit(X, y, C, 1e-3, 0, jax.random.key(0))
+    assert not bool(res.converged) and int(res.passes) == 0
+    assert not np.asarray(res.alpha).any() and float(res.gap) == 1.0
+    # stopped elements of a vmapped fit keep their state while the others run on
+    Y = jnp.stack([y, y])
+    caps = jnp.array([2, 5])
+    res = jax.vmap(batch_svm.fit, in_axes=(None, 0, None, None, 0, None))(X, Y, C, 1e-3, caps, jax.random.key(0))
+    assert np.asarray(res.passes).tolist() == [2, 5] and not np.asarray(res.converged).any()
+    two = batch_svm.fit(X, y, C, 1e-3, 2, jax.random.key(0))
+    assert np.array_equal(np.asarray(res.alpha[0]), np.asarray(two.alpha))
