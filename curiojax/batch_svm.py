@@ -33,15 +33,20 @@ Two deliberate differences from liblinear, neither of which changes a shrinking 
 The criterion is met during a pass; `BatchFit.gap` re-evaluates it at the returned solution, where it
 can exceed tol a little (the later steps of the last pass moved w).
 
-vmap. `fit` has its own batching rule (`jax.custom_batching.custom_vmap`): vmapped, the label vectors
-run in lockstep through one set of loops, each pass as long as the longest active set of the batch,
-and each loop runs while any element needs it, with no per-iteration select of the (batch, n) state
-(a plain vmap of a while loop adds one). The elements are independent: a vmapped fit equals separate
-fits bit for bit. XLA:CPU would split the per-step gathers and scatters of a batched fit (their
-operands are the whole (batch, n) state) into tasks on its thread pool, and the hand-offs cost more
-than the steps (several times slower over 7 label vectors on 2 cores): compile the outermost jit with
-`compiler_options=XLA_OPTIONS`, which `fit_many` does. (JAX accepts compile options on the outermost
-jit only, so `fit` itself has none and nests in any jit.)
+vmap. `fit` has its own batching rule (`jax.custom_batching.custom_vmap`): vmapped, the problems run
+in lockstep through one set of loops, each pass as long as the longest active set of the batch, each
+loop while any problem needs it, and with no per-iteration select of the (batch, n) state (a plain
+vmap of a while loop adds one). The problems stay independent: a vmapped fit takes the same steps as
+separate fits, except that XLA may add up a batched dot product in another order (bit for bit equal
+at m = 20 here; at m = 2500 the float32 values differ in the last bits, and over many passes the runs
+drift apart within the tolerance).
+
+XLA:CPU splits the per-step gathers and scatters of a batched fit (their operands are the whole
+(batch, n) state) into tasks on its thread pool, and the hand-offs cost more than the steps (a pass
+about 2x slower over 7 label vectors on 2 cores): compile the outermost jit with
+`compiler_options=XLA_OPTIONS`, as `fit_many` does. JAX accepts compile options on the outermost jit
+only, so `fit` itself has none and nests in any jit. Pass Z as a jax array: a numpy Z is copied to the
+device at every call.
 """
 from __future__ import annotations
 
@@ -141,7 +146,7 @@ def _run(size, batched, Z, s, C, tol, max_passes, key_word) -> BatchFit:
         i = o[0]  # drawn uniformly from the samples still to visit
         a, si, inv_qd = A[jnp.stack([i, i])][0]
         zi = jax.lax.dynamic_index_in_dim(Z, i, keepdims=False)
-        G = si * (_dot(zi, w) + b) - 1.0
+        G = si * (jnp.dot(zi, w, precision=_HI) + b) - 1.0
         at0 = a <= 0.0
         atC = a >= C
         shrink = live & ((at0 & (G > pg_max_old)) | (atC & (G < pg_min_old)))
@@ -215,7 +220,7 @@ def _run(size, batched, Z, s, C, tol, max_passes, key_word) -> BatchFit:
 
     def result(Z, C, st):
         alpha, s = st["A"][:, 0], st["A"][:, 1]
-        G = s * (jnp.sum(Z * st["w"], axis=1) + st["b"]) - 1.0
+        G = s * (jnp.dot(Z, st["w"], precision=_HI) + st["b"]) - 1.0
         PG = jnp.where(alpha <= 0.0, jnp.minimum(G, 0.0), jnp.where(alpha >= C, jnp.maximum(G, 0.0), G))
         gap = jnp.maximum(jnp.max(PG), 0.0) - jnp.minimum(jnp.min(PG), 0.0)
         return BatchFit(w=st["w"], b=st["b"], alpha=alpha, converged=st["done"], passes=st["passes"], gap=gap)
@@ -223,18 +228,9 @@ def _run(size, batched, Z, s, C, tol, max_passes, key_word) -> BatchFit:
     return each(result, axes["Z"], axes["C"], 0)(Z, C, st)
 
 
-def _dot(z: jax.Array, w: jax.Array) -> jax.Array:
-    """z.w of two (m,) vectors, with the additions in an order that vmap does not change: 8 strided
-    partial sums (a reduction over the major axis of a (m / 8, 8) view), then the 8 and the tail."""
-    m8 = z.shape[0] // 8 * 8
-    lanes = jnp.sum((z[:m8] * w[:m8]).reshape(-1, 8), axis=0)
-    return jnp.sum(lanes) + jnp.sum(z[m8:] * w[m8:])
-
-
 def _primal(Z: jax.Array, beta: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """w = Z^T beta (m,) and b = sum(beta) (), beta = alpha s (n,): an elementwise product and a sum
-    rather than a dot, whose order of additions would change under vmap."""
-    return jnp.sum(beta[:, None] * Z, axis=0), jnp.sum(beta)
+    """w = Z^T beta (m,) and b = sum(beta) (), beta = alpha s (n,)."""
+    return jnp.dot(beta, Z, precision=_HI), jnp.sum(beta)
 
 
 def _hash(x: jax.Array) -> jax.Array:

@@ -284,25 +284,7 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
     part = lambda tree, rows: jax.tree.map(lambda x: x[rows], tree)   # noqa: E731
     m = boot.w.shape[1]
 
-    def find(w, b, lanes, tau, p, live):
-        """Each live run's next candidate to interact with, from position p: (position, features,
-        decision, found); not found: the ordering ran out."""
-        def more(c):
-            p, _, _, found = c
-            return jnp.any(live & ~found & (p < n))
-
-        def step(c):
-            p, z, f, found = c
-            on = live & ~found & (p < n)
-            zq = look(lanes, pool, jnp.minimum(p, n - 1))
-            fq = jnp.einsum("rm,rm->r", w, zq, precision=_HI) + b
-            hit = on & (~curious | (jnp.abs(fq) < tau))
-            return (jnp.where(on & ~hit, p + 1, p), jnp.where(hit[:, None], zq, z), jnp.where(hit, fq, f),
-                    found | hit)
-
-        k = p.shape[0]
-        return jax.lax.while_loop(more, step, (p, jnp.zeros((k, m), jnp.float32), jnp.zeros(k, jnp.float32),
-                                               jnp.zeros(k, bool)))
+    lanes_o, tau_o = part(lanes, ordered), tau[ordered]
 
     def pick(w, b, lanes, used, keys):
         """LASVM: of lasvm_candidates draws from the unused positions, the one with the smallest |f|."""
@@ -317,28 +299,49 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
             return picks[j], Zq[j], fq[j], n_free > 0
         return jax.vmap(one)(lanes, w, b, used, keys)
 
-    def going(c):
-        return jnp.any(~c["done"])
+    def read(state, c):
+        """Every searching run of an ordering reads its next candidate: a hit waits to be labelled, a
+        miss moves on, the end of the ordering ends the run."""
+        done, p, wait = c["done"], c["p"], c["wait"]
+        on = ~done[ordered] & ~wait & (p < n)
+        zq = look(lanes_o, pool, jnp.minimum(p, n - 1))
+        fq = jnp.einsum("rm,rm->r", state.w[ordered], zq, precision=_HI) + state.b[ordered]
+        hit = on & (~curious | (jnp.abs(fq) < tau_o))
+        p = jnp.where(on & ~hit, p + 1, p)
+        ended = on & ~hit & (p >= n)
+        return dict(c, p=p, wait=wait | hit, z=jnp.where(hit[:, None], zq, c["z"]), f=jnp.where(hit, fq, c["f"]),
+                    done=done.at[ordered].set(done[ordered] | ended),
+                    n_used=c["n_used"].at[ordered].set(jnp.where(ended, n, c["n_used"][ordered])))
 
-    def body(c):
-        state, done = c["state"], c["done"]
-        p, z, f = c["p"], jnp.zeros((R, m), jnp.float32), jnp.zeros(R, jnp.float32)
-        on, n_used = jnp.zeros(R, bool), c["n_used"]
+    def ready(c):
+        """Whether to label now: half of the running runs wait (LASVM's always do), or none can read on."""
+        live = ~c["done"]
+        waiting = jnp.zeros(R, bool).at[active].set(live[active])
+        reading = jnp.zeros((), bool)
         if ordered.size:
-            live = ~done[ordered]
-            q, zq, fq, found = find(state.w[ordered], state.b[ordered], part(lanes, ordered), tau[ordered],
-                                    p[ordered], live)
-            p, z, f = p.at[ordered].set(q), z.at[ordered].set(zq), f.at[ordered].set(fq)
-            on = on.at[ordered].set(live & found)
-            n_used = n_used.at[ordered].set(jnp.where(live, jnp.where(found, q + 1, n), n_used[ordered]))
+            waiting = waiting.at[ordered].set(c["wait"])
+            reading = jnp.any(live[ordered] & ~c["wait"])
+        return ~reading | (jnp.any(waiting) & (2 * jnp.sum(waiting) >= jnp.sum(live)))
+
+    def learn(c):
+        """Every waiting run labels its candidate (LASVM's pick theirs now), in one batched step."""
+        state, done = c["state"], c["done"]
+        z, f = jnp.zeros((R, m), jnp.float32), jnp.zeros(R, jnp.float32)
+        p, on, n_used = jnp.zeros(R, jnp.int32), jnp.zeros(R, bool), c["n_used"]
+        if ordered.size:
+            z, f, p = z.at[ordered].set(c["z"]), f.at[ordered].set(c["f"]), p.at[ordered].set(c["p"])
+            on = on.at[ordered].set(c["wait"])
+            n_used = n_used.at[ordered].set(jnp.where(c["wait"], c["p"] + 1, n_used[ordered]))
         if active.size:
             live = ~done[active]
-            keys = jax.vmap(jax.random.fold_in, (0, None))(key[active], c["t"])
+            # a run's t-th draw from its own key: independent of when the other runs label
+            keys = jax.vmap(jax.random.fold_in)(key[active], state.count[active] - nb[active])
             q, zq, fq, ok = pick(state.w[active], state.b[active], part(lanes, active), c["used"], keys)
             take = live & ok
-            p, z, f = p.at[active].set(q), z.at[active].set(zq), f.at[active].set(fq)
+            z, f, p = z.at[active].set(zq), f.at[active].set(fq), p.at[active].set(q)
             on = on.at[active].set(take)
             n_used = n_used.at[active].add(take)
+            done = done.at[active].set(done[active] | (live & ~ok))
             rows = jnp.arange(active.size)
             c = dict(c, used=c["used"].at[rows, q].set(c["used"][rows, q] | take))
         slot = jnp.minimum(state.count, L - 1)
@@ -347,14 +350,33 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
         log = dict(changed=c["changed"].at[r, slot].set(jnp.where(on[:, None], changed, c["changed"][r, slot])),
                    deltas=c["deltas"].at[r, slot].set(jnp.where(on[:, None], deltas, c["deltas"][r, slot])),
                    consumed_at=c["consumed_at"].at[r, slot].set(jnp.where(on, n_used, c["consumed_at"][r, slot])))
-        # A run of the ordering goes on after its candidate; LASVM's keep no position.
-        nxt = jnp.asarray(rule != LASVM) & on
-        return dict(c, **log, state=state, p=jnp.where(nxt, p + 1, c["p"]), n_used=n_used,
-                    done=done | ~on | (state.count >= top), t=c["t"] + 1)
+        c = dict(c, **log, state=state, n_used=n_used, done=done | (state.count >= top))
+        if ordered.size:   # a run whose ordering ends with its candidate ends with it
+            q = jnp.where(c["wait"], c["p"] + 1, c["p"])
+            c = dict(c, p=q, wait=jnp.zeros_like(c["wait"]), done=c["done"].at[ordered].set(c["done"][ordered] | (q >= n)))
+        return c
 
-    init = dict(state=boot, p=nb, n_used=nb, done=nb >= top, t=jnp.int32(0),
+    def going(c):
+        return jnp.any(~c["done"])
+
+    # Runs do not wait on each other to read: each reads on while its candidate is unlabelled (the inner
+    # loop, whose carry holds no slots), and the labelling, the costly step batched over all runs, comes
+    # once `ready`. A run's own sequence of steps does not depend on the others.
+    keys_read = ("done", "n_used", "p", "wait", "z", "f")
+
+    def body(c):
+        if ordered.size:
+            state = c["state"]
+            sub = jax.lax.while_loop(lambda rc: ~ready(rc), lambda rc: read(state, rc), {k: c[k] for k in keys_read})
+            c = dict(c, **sub)
+        return learn(c)
+
+    init = dict(state=boot, n_used=nb, done=nb >= top,
                 changed=jnp.zeros((R, L, 1 + cfg.reprocess), jnp.int32),
                 deltas=jnp.zeros((R, L, 1 + cfg.reprocess), jnp.float32), consumed_at=jnp.zeros((R, L), jnp.int32))
+    if ordered.size:
+        init.update(p=nb[ordered], wait=jnp.zeros(ordered.size, bool), z=jnp.zeros((ordered.size, m), jnp.float32),
+                    f=jnp.zeros(ordered.size, jnp.float32))
     if active.size:
         init["used"] = jnp.arange(n)[None] < nb[active][:, None]
     out = jax.lax.while_loop(going, body, init)
