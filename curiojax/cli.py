@@ -84,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
                        ("--n-test", "test samples (default 1000)"), ("--actions", "actions (default 1)"),
                        ("--orderings", "orderings, as [learn] orderings (default 1)")):
         p.add_argument(flag, type=int, default=None, help=f"learn --pool: {what}")
+    p.add_argument("--cold-only", action="store_true", help="learn --pool: one run each (compile included), no warm run")
     p.add_argument("--baseline", default=None,
                    help="learn --pool: the git revision whose solver runs beside today's (default: the last "
                         "with the n x n Gram; none: skip it)")

@@ -383,7 +383,7 @@ def ceiling_table(ceiling: dict, majority: np.ndarray, actions: tuple[int, ...],
 # ----------------------------------------------------------------------------------------------
 # The ceiling: the learner's pipeline with every training candidate labelled.
 
-CEILING_PASSES = 3000   # the batch solver's budget of passes over the pool (`batch_svm.fit`)
+CEILING_PASSES = 10_000   # the batch solver's budget of passes (`batch_svm.fit`): raw scan features need thousands
 
 
 def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm: learner.SVMConfig,
@@ -410,7 +410,7 @@ def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm
                 train_accuracy=np.asarray(train), converged=np.asarray(conv), features=np.int64(m), decision=f)
 
 
-@functools.partial(jax.jit, static_argnames=("m", "k", "svm", "scaling"))
+@functools.partial(jax.jit, static_argnames=("m", "k", "svm", "scaling"), compiler_options=batch_svm.XLA_OPTIONS)
 def _ceiling(X, Y, X_test, Y_test, m, k, svm, scaling):
     """X: (n, d), Y: (A, n), X_test: (n_test, d), Y_test: (A, n_test). The grid's stages with the whole
     pool as the bootstrap set: "bootstrap" and "pool" scaling agree here."""

@@ -1,6 +1,8 @@
 """`curiojax bench learn --quick` end to end through the command layer: the JSON it writes names the
 device and measures both the grid and its scikit-learn baseline on the same data."""
 import json
+import subprocess
+from pathlib import Path
 
 from curiojax import cli
 
@@ -35,12 +37,19 @@ def test_bench_learn_pool_measures_each_size_in_its_own_process(tmp_path):
     assert cli.main(["bench", "learn", "--pool", "300", "20000", "--max-gb", "1", "--out-dir", str(tmp_path),
                      "--tag", "t", "--features", "60", "--n-select", "20", "--n-test", "200"]) == 0
     out = json.loads((tmp_path / "learn-pool-t.json").read_text())
-    assert out["solvers"] == ["today", "baseline 3aafa25"] and out["sizes"]["n_features"] == 60
     rows = {(r["solver"], r["n"]): r for r in out["rows"]}
-    for solver in out["solvers"]:
-        small = rows[solver, 300]
-        assert small["run"] and small["warm_s"] > 0 and small["peak_rss_gb"] > 0.05, small
-        assert 0.5 < small["mean_accuracy_at_400"] <= 1
+    assert out["sizes"]["n_features"] == 60
+    small = rows["today", 300]
+    assert small["run"] and small["warm_s"] > 0 and small["peak_rss_gb"] > 0.05, small
+    assert 0.5 < small["mean_accuracy_at_400"] <= 1
     assert rows["today", 20000]["run"] and rows["today", 20000]["estimate_gb"] < 1
+    root = Path(__file__).resolve().parents[1]
+    if subprocess.run(["git", "-C", str(root), "cat-file", "-e", "3aafa25^{commit}"]).returncode != 0:
+        assert out["solvers"] == ["today"] and "not available" in out["baseline"]
+        return   # a clone without that history: today's solver alone, and the JSON says why
+    assert out["solvers"] == ["today", "baseline 3aafa25"]
+    old = rows["baseline 3aafa25", 300]
+    # the same measurement of the same cells on the same data: the same models, to float rounding
+    assert old["run"] and abs(old["mean_accuracy_at_400"] - small["mean_accuracy_at_400"]) < 0.02
     big = rows["baseline 3aafa25", 20000]
     assert not big["run"] and big["estimate_gb"] > 1 and "max-gb" in big["reason"]

@@ -29,8 +29,8 @@ BASELINE = "3aafa25"   # the dual solver with an n x n Gram per (action, bootstr
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def measure(n: int, n_features: int, n_select: int, n_test: int, actions: int, orderings: int) -> dict:
-    """One pool size, in this process: seconds cold and warm, peak RSS (GB)."""
+def measure(n: int, n_features: int, n_select: int, n_test: int, actions: int, orderings: int, warm: int = 1) -> dict:
+    """One pool size, in this process: seconds cold and (when `warm`) warm, peak RSS (GB)."""
     import jax
     from curiojax.benchmarks.learn import synthetic
     from curiojax.grid import PAPER_CELLS, GridConfig, LearnData, run_grid
@@ -42,10 +42,10 @@ def measure(n: int, n_features: int, n_select: int, n_test: int, actions: int, o
     jax.block_until_ready(run_grid(data, cfg, jax.random.key(0)))
     cold = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = jax.block_until_ready(run_grid(data, cfg, jax.random.key(1)))
-    warm = time.perf_counter() - t0
-    return dict(n=n, cold_s=cold, warm_s=warm, peak_rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
-                mean_accuracy_at_400=float(res.accuracy[..., -1].mean()))
+    res = jax.block_until_ready(run_grid(data, cfg, jax.random.key(1))) if warm else None
+    warm_s = time.perf_counter() - t0 if warm else None
+    return dict(n=n, cold_s=cold, warm_s=warm_s, peak_rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+                mean_accuracy_at_400=None if res is None else float(res.accuracy[..., -1].mean()))
 
 
 def estimate_gb(n: int, n_features: int, n_select: int, n_test: int, actions: int, orderings: int) -> float:
@@ -83,7 +83,7 @@ def _unpack(rev: str, into: str) -> Path | None:
 
 
 def run(pools: list[int], out_dir: str = "results/bench", tag: str | None = None, max_gb: float = 16.0,
-        timeout_s: int = 3600, baseline: str | None = BASELINE, **sizes) -> int:
+        timeout_s: int = 3600, baseline: str | None = BASELINE, cold_only: bool = False, **sizes) -> int:
     sizes = dict(SIZES, **{k: v for k, v in sizes.items() if v is not None})
     path = Path(out_dir) / f"learn-pool-{tag or 'cpu'}.json"
     rows = []
@@ -98,13 +98,14 @@ def run(pools: list[int], out_dir: str = "results/bench", tag: str | None = None
                 if ok and est > max_gb:
                     row.update(run=False, reason=f"estimate above --max-gb {max_gb:g}")
                 else:
-                    ok, out = _child(cwd, "measure", args, timeout_s)
+                    ok, out = _child(cwd, "measure", args + (["0"] if cold_only else []), timeout_s)
                     row.update(dict(out, run=True) if ok else dict(run=False, reason=out))
                 rows.append(row)
                 print(json.dumps(row), flush=True)
                 write_text_atomic(path, json.dumps(dict(
                     benchmark="learn-pool", solvers=[s for s, _ in solvers], device=device_info(), sizes=sizes,
-                    cells=9, rows=rows), indent=1))
+                    cells=9, baseline=baseline if old else f"{baseline}: not available (git archive failed)",
+                    rows=rows), indent=1))
     print(f"wrote {path}")
     return 0
 

@@ -19,5 +19,5 @@ def main(args) -> int:
         return learn_pool.run(args.pool, args.out_dir, args.tag, max_gb=args.max_gb,
                               baseline=args.baseline or learn_pool.BASELINE, n_features=args.features,
                               n_select=args.n_select, n_test=args.n_test, actions=args.actions,
-                              orderings=args.orderings)
+                              orderings=args.orderings, cold_only=args.cold_only)
     return module.run(**kwargs)
