@@ -104,7 +104,8 @@ def run(pools: list[int], out_dir: str = "results/bench", tag: str | None = None
                 print(json.dumps(row), flush=True)
                 write_text_atomic(path, json.dumps(dict(
                     benchmark="learn-pool", solvers=[s for s, _ in solvers], device=device_info(), sizes=sizes,
-                    cells=9, baseline=baseline if old else f"{baseline}: not available (git archive failed)",
+                    cells=9, baseline=baseline if old else ("none asked for" if baseline in (None, "none")
+                                                            else f"{baseline}: not available (git archive failed)"),
                     rows=rows), indent=1))
     print(f"wrote {path}")
     return 0
