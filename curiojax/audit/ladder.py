@@ -6,7 +6,7 @@
   contacts that can decide the label) or after (the action had already succeeded);
 - **majority**: always answering the training pool's commoner label (the floor);
 - **linear**: the batch linear SVM ceiling on all training candidates (`sweep.batch_ceiling`: the
-  grid's ReliefF -> scale -> Gram -> solve stages with `learn`'s n_select, neighbours, C and scaling);
+  grid's ReliefF -> scale stages, then `batch_svm`, with `learn`'s n_select, neighbours, C and scaling);
 - **probe**: the optax MLP on all features (`audit.probe`): the best a flexible model reads from a scan;
 - **oracle**: the room's true geometry (`audit.oracle`): the best any perception could do;
 - the contact angle: per kind of the first object touched, the C labels split by the oracle's angle of
