@@ -10,6 +10,7 @@ memory of the sweep process in results/bench/sweep-large-pool-<tag>.json.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import resource
 import subprocess
@@ -71,11 +72,10 @@ def main() -> int:
         if child.returncode != 0:
             print(child.stderr[-2000:], file=sys.stderr)
             return child.returncode
-        rows = [r.split(",") for r in (out / "results.csv").read_text().splitlines()]
-        head, body = rows[0], rows[1:]
         acc = {}
-        for r in body:
-            rec = dict(zip(head, r))
+        with open(out / "results.csv", newline="") as f:
+            records = list(csv.DictReader(f))
+        for rec in records:
             if rec["checkpoint"] == "400":
                 acc.setdefault(f"{rec['rule']} n_bootstrap={rec['n_bootstrap']} tau={rec['tau']}", []).append(
                     float(rec["accuracy"]))
