@@ -167,11 +167,15 @@ def slots_for(checkpoints: tuple[int, ...], n_bootstrap: int, n: int) -> int:
 # ----------------------------------------------------------------------------------------------
 # One run's steps, straight-line code (vmapped over runs; the loops around them run all runs at once).
 
+def _delta(a, s, F, k, C):
+    """alpha_i's change in the exact coordinate step: clip(a - (s F - 1) / K_ii, 0, C) - a."""
+    return jnp.clip(a - (s * F - 1.0) / k, 0.0, C) - a
+
+
 def _coordinate_step(state: SVMState, C: float, i: jax.Array, on: jax.Array) -> tuple[SVMState, jax.Array]:
     """The state after the step on slot i (no change where `on` is False), and alpha_i's change."""
-    a, si = state.alpha[i], state.s[i]
-    new = jnp.clip(a - (si * state.F[i] - 1.0) / state.K[i, i], 0.0, C)
-    delta = jnp.where(on, new - a, 0.0)
+    si = state.s[i]
+    delta = jnp.where(on, _delta(state.alpha[i], si, state.F[i], state.K[i, i], C), 0.0)
     ds = delta * si
     return dataclasses.replace(state, alpha=state.alpha.at[i].add(delta), F=state.F + ds * state.K[i],
                                w=state.w + ds * state.Z[i], b=state.b + ds), delta
@@ -248,7 +252,7 @@ def bootstrap(pool: Pool, lane: Lane, n_bootstrap: jax.Array, slots: int, cfg: S
         alpha, F, step = carry
         pg = _projected_gradient(alpha, s, F, used, cfg.C)
         i = _argmax(pg * pg / diag)
-        delta = jnp.clip(alpha[i] - (s[i] * F[i] - 1.0) / diag[i], 0.0, cfg.C) - alpha[i]
+        delta = _delta(alpha[i], s[i], F[i], diag[i], cfg.C)
         return alpha.at[i].add(delta), F + (delta * s[i]) * K[i], step + 1
 
     zero = jnp.zeros(slots, jnp.float32)
