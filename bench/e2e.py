@@ -2,10 +2,17 @@
 compilation told apart.
 
     python bench/e2e.py sweeps/paper.toml [--out results/paper] [--cache DIR] [--json results/bench/paper-<device>.json]
+        [--engine c|mjx|warp] [--compile-cache DIR|none] [--no-warm]
+    python bench/e2e.py sweeps/quick.toml --runs 2 [--compile-cache DIR] [--json FILE]
 
 The dataset is always built (a fresh cache directory, default a temporary one), so the data step is timed.
-Compilation: the data step's first batch of each split against the median of its later batches; the
-grid and the ceiling are run a second time, warm, on the same data. Writes the results folder and the JSON.
+Compilation: XLA's own compile seconds and the compilation cache's hits and misses
+(`compile_cache.stats`); also the data step's first batch of each split against the median of its later
+batches, and the grid and the ceiling run a second time, warm, on the same data (unless --no-warm).
+Writes the results folder and the JSON. `--runs 2`: the same command twice, each in a fresh process
+with a fresh results folder and dataset cache but one compilation cache (default: a new temporary
+folder, so that the first run is cold): both runs' stage times side by side in
+results/bench/<config name>-compile-cache-<platform>.json.
 """
 from __future__ import annotations
 
@@ -14,7 +21,10 @@ import time
 T_START = time.perf_counter()
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import hashlib  # noqa: E402
 import json  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -22,7 +32,7 @@ from pathlib import Path  # noqa: E402
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from curiojax import config, dataset, report, sweep  # noqa: E402
+from curiojax import compile_cache, config, dataset, report, sweep  # noqa: E402
 from curiojax.io import device_info  # noqa: E402
 from curiojax.grid import run_grid  # noqa: E402
 from curiojax.io import write_text_atomic  # noqa: E402
@@ -38,13 +48,54 @@ def _first_batch_excess(seconds: list[float]) -> float | None:
     return float(seconds[0] - np.median(later))
 
 
+def _twice(args) -> int:
+    """`--runs 2`: this script twice, each in its own process, sharing one compilation cache."""
+    cfg = config.load(args.config)
+    cc = args.compile_cache or tempfile.mkdtemp(prefix="curiojax-compile-")
+    runs = []
+    with tempfile.TemporaryDirectory(prefix="curiojax-e2e-") as tmp:
+        for i in range(2):
+            j = Path(tmp) / f"run{i}.json"
+            argv = [sys.executable, __file__, args.config, "--out", f"{tmp}/out{i}", "--cache", f"{tmp}/data{i}",
+                    "--json", str(j), "--compile-cache", cc, "--no-warm"] + (["--engine", args.engine] if args.engine
+                                                                               else [])
+            t0 = time.perf_counter()
+            subprocess.run(argv, check=True)
+            run = json.loads(j.read_text())
+            run["process_wall_s"] = time.perf_counter() - t0
+            runs.append(run)
+    info = runs[0]["device"]
+    json_path = Path(args.json or f"results/bench/{cfg.name}-compile-cache-{info['platform']}.json")
+    stages = ("imports", "data", "sweep", "report", "total")
+    result = {"benchmark": "compile-cache", "config": str(args.config), "device": info, "compile_cache": cc,
+              "engine": runs[0]["data"]["engine"],
+              "wall_s": {name: {"first": r0, "second": r1} for name in stages
+                         for r0, r1 in [(runs[0]["wall_s"][name], runs[1]["wall_s"][name])]},
+              "process_wall_s": {"first": runs[0]["process_wall_s"], "second": runs[1]["process_wall_s"]},
+              "compilation": {"first": runs[0]["compilation"], "second": runs[1]["compilation"]},
+              "parts_s": {"first": runs[0]["parts_s"], "second": runs[1]["parts_s"]},
+              "same_tables": runs[0]["tables_sha256"] == runs[1]["tables_sha256"]}
+    write_text_atomic(json_path, json.dumps(result, indent=1) + "\n")
+    print(json.dumps(result["wall_s"]), json.dumps(result["compilation"]), file=sys.stderr)
+    print(json_path)
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("config")
     ap.add_argument("--out", help="results folder (default results/<config name>)")
     ap.add_argument("--cache", help="dataset cache directory (default: a fresh temporary one)")
     ap.add_argument("--json", help="timing JSON (default results/bench/<config name>-<platform>.json)")
+    ap.add_argument("--engine", choices=("c", "mjx", "warp"), help="[data] engine for this run (default: the file's)")
+    ap.add_argument("--compile-cache", help="compilation cache folder, as `curiojax --compile-cache` (default: "
+                                            "the command line's; with --runs 2 a new temporary one)")
+    ap.add_argument("--no-warm", action="store_true", help="skip the warm reruns of the grid and the ceiling")
+    ap.add_argument("--runs", type=int, choices=(1, 2), default=1, help="2: twice, in two processes (above)")
     args = ap.parse_args()
+    if args.runs == 2:
+        return _twice(args)
+    compile_cache.enable(args.compile_cache)
     t_imports = time.perf_counter() - T_START
     info = device_info()
     cfg = config.load(args.config)
@@ -54,6 +105,8 @@ def main() -> int:
 
     t0 = time.perf_counter()
     dcfg = sweep.data_config(cfg)
+    if args.engine:
+        dcfg = dataclasses.replace(dcfg, engine=args.engine)
     batches: dict = {}
     path = dataset.build_dataset(dcfg, cache_dir=cache, progress=True, timing=batches)
     ds = dataset.load_dataset(path)
@@ -69,6 +122,8 @@ def main() -> int:
     report.make_report(out)
     t_report = time.perf_counter() - t0
     total = time.perf_counter() - T_START
+    compilation = compile_cache.stats().as_dict()
+    tables_sha256 = hashlib.sha256(b"".join((out / t).read_bytes() for t in ("results.csv", "curves.csv"))).hexdigest()
 
     # Warm reruns: the same shapes hit the compiled grid and ceiling.
     meta = json.loads((out / "meta.json").read_text())
@@ -77,21 +132,23 @@ def main() -> int:
     gcfg = learn.grid(data.X_train.shape[1])
     actions = tuple(range(data.y_train.shape[0])) if learn.actions is None else learn.actions
     size = sweep.part_size(learn, len(actions))
-    t0 = time.perf_counter()
-    for i in range(0, len(actions), size):  # the parts of run_sweep, same shapes
-        jax.block_until_ready(run_grid(sweep._action_data(data, actions[i:i + size]), gcfg, jax.random.key(learn.seed)))
-    grid_warm = time.perf_counter() - t0
+    grid_warm = ceiling_warm = None
+    if not args.no_warm:
+        t0 = time.perf_counter()
+        for i in range(0, len(actions), size):  # the parts of run_sweep, same shapes
+            jax.block_until_ready(run_grid(sweep._action_data(data, actions[i:i + size]), gcfg,
+                                           jax.random.key(learn.seed)))
+        grid_warm = time.perf_counter() - t0
     grid_first = sum(v for k, v in parts.items() if k != "ceiling")
     ceiling_first = parts.get("ceiling")
-    ceiling_warm = None
-    if learn.ceiling:
+    if learn.ceiling and not args.no_warm:
         t0 = time.perf_counter()
         sweep.batch_ceiling(data, actions, gcfg.n_select, learn.neighbours, learn.svm(), gcfg.scaling)
         ceiling_warm = time.perf_counter() - t0
 
     compile_s = {"data_train": _first_batch_excess(batches.get("train", [])),
                  "data_test": _first_batch_excess(batches.get("test", [])),
-                 "grid": grid_first - grid_warm,
+                 "grid": None if grid_warm is None else grid_first - grid_warm,
                  "ceiling": None if ceiling_warm is None else ceiling_first - ceiling_warm}
     known = sum(v for v in compile_s.values() if v is not None)
     result = {"benchmark": "end-to-end", "config": str(args.config), "device": info,
@@ -102,7 +159,8 @@ def main() -> int:
               "wall_s": {"imports": t_imports, "data": t_data, "sweep": t_sweep, "report": t_report,
                          "total": total},
               "parts_s": parts, "grid_warm_s": grid_warm, "ceiling_warm_s": ceiling_warm,
-              "data_batch_seconds": batches, "compile_estimate_s": compile_s,
+              "data_batch_seconds": batches, "compile_estimate_s": compile_s, "compilation": compilation,
+              "tables_sha256": tables_sha256,
               "total_without_compile_s": total - known,
               "target_s": TARGET_S, "target_met": bool(total <= TARGET_S), "results": str(out),
               "dataset": str(path)}

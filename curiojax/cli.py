@@ -6,6 +6,7 @@ import argparse
 import importlib
 import sys
 
+from curiojax import compile_cache
 from curiojax.errors import ConfigError
 from curiojax.commands.bench import NAMES as BENCHMARKS
 from curiojax.grid import SCALINGS
@@ -33,6 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--coordinator", help="with --distributed: HOST:PORT of process 0")
     parser.add_argument("--num-processes", type=int, help="with --distributed: processes in all")
     parser.add_argument("--process-id", type=int, help="with --distributed: this process's index")
+    parser.add_argument("--compile-cache", metavar="DIR",
+                        help="folder of the compiled programs kept between runs (default $CURIOJAX_COMPILE_CACHE, "
+                             "else ~/.cache/curiojax; none: keep nothing); safe to delete")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("scan", help="draw a room and its range scan, or save a raw scan of a JSON scene")
@@ -86,8 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(flag, type=int, default=None, help=f"learn --pool: {what}")
     p.add_argument("--cold-only", action="store_true", help="learn --pool: one run each (compile included), no warm run")
     p.add_argument("--baseline", default=None,
-                   help="learn --pool: the git revision whose solver runs beside today's (default: the last "
-                        "with the n x n Gram; none: skip it)")
+                   help="learn --pool: the git revision whose solver runs beside today's, or a folder holding "
+                        "its curiojax/ (default: the last with the n x n Gram; none: skip it)")
     p.set_defaults(func=_command("bench"))
 
     p = sub.add_parser("run", help="a sweep file end to end: data, sweep, report (keys: sweeps/README.md)")
@@ -166,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
                      process_id=args.process_id)
         shard.initialize_distributed(**{k: v for k, v in given.items() if v is not None})
     try:
+        compile_cache.enable(args.compile_cache)
         return int(args.func(args) or 0)
     except ConfigError as e:
         print(f"curiojax {args.command}: error: {' '.join(str(e).split())}", file=sys.stderr)

@@ -4,7 +4,8 @@ The results folder (every file written atomically with `curiojax.io`):
 
     config.toml     the sweep file, verbatim
     config.json     {"hash", "data_id", "config"}: the parsed configuration and the hash of its parts
-    meta.json       package versions, the device, timings (seconds per part)
+    meta.json       package versions, the device, timings (seconds per part; the process's compilations,
+                    `compile_cache.stats`)
     results.csv     long format, one row per action x ordering x rule x tau x n_bootstrap x checkpoint
     curves.csv      the learning curves: the same keys at every `curve_every` interactions (and checkpoints)
     ceiling.csv     per action: the batch SVM on all training candidates (when learn.ceiling)
@@ -42,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from curiojax.errors import ConfigError
-from curiojax import batch_svm, config as cf
+from curiojax import batch_svm, compile_cache, config as cf
 from curiojax import datafile, grid, learner, parts as part_files, scores
 from curiojax.grid import LearnData, run_grid
 from curiojax.io import device_info, package_versions, write_text_atomic
@@ -154,7 +155,7 @@ def run_sweep(cfg: cf.SweepConfig, data: LearnData, out_dir: str | Path, key: ja
         write_text_atomic(out / "label_stats.json", json.dumps(label_stats, indent=1, default=_json_default) + "\n")
     first = [seconds[c] for c in computed if c != "ceiling"]
     timing = dict(timings or {}, parts_s=seconds, computed=computed, reused=reused,
-                  sweep_s=time.perf_counter() - t_start)
+                  sweep_s=time.perf_counter() - t_start, compilation=compile_cache.stats().as_dict())
     if len(first) >= 2:
         # The first computed part also compiled the grid; the others reuse it (same shapes).
         timing["compile_estimate_s"] = first[0] - float(np.median(first[1:]))

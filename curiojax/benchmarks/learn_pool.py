@@ -6,7 +6,7 @@ peak resident memory (`ru_maxrss`) is its own: the paper's nine cells on synthet
 (`learn.synthetic`: d features, m selected, n_test test samples; A actions, O orderings; by default
 d = 300, m = 100, 1,000, 1, 1), compiled and run once, then run again (warm). The baseline is the
 package as it was at a git revision (default `BASELINE`: the last with the n x n Gram solver), unpacked
-with `git archive` into a temporary folder and run the same way; an n whose estimate (that revision's
+with `git archive` into a temporary folder (or a folder already holding it) and run the same way; an n whose estimate (that revision's
 `grid.bytes_per_ordering`) exceeds `--max-gb` is reported, not run. Writes
 results/bench/learn-pool-<tag>.json.
 """
@@ -62,7 +62,7 @@ def estimate_gb(n: int, n_features: int, n_select: int, n_test: int, actions: in
 def _child(tree: Path, fn: str, args: list[str], timeout_s: int) -> tuple[bool, dict | str]:
     """Runs `fn` of this file in a fresh process that imports the package of `tree` (today's or the
     baseline's): the same measurement for both solvers."""
-    env = dict(os.environ, PYTHONPATH=str(tree))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(tree), os.environ.get("PYTHONPATH")])))
     child = subprocess.run([sys.executable, __file__, fn, *args], capture_output=True, text=True, timeout=timeout_s,
                            env=env, cwd=tree)
     if child.returncode == 0:
@@ -71,7 +71,11 @@ def _child(tree: Path, fn: str, args: list[str], timeout_s: int) -> tuple[bool, 
 
 
 def _unpack(rev: str, into: str) -> Path | None:
-    """The package at git revision `rev` under `into`; None (and why on stderr) when git cannot."""
+    """The package at git revision `rev` under `into`, or `rev` itself when it is a folder holding a
+    `curiojax/` package (a machine without the repository's history); None (and why on stderr) when
+    neither works."""
+    if (Path(rev) / "curiojax" / "__init__.py").is_file():
+        return Path(rev).resolve()
     try:
         archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "curiojax"], capture_output=True,
                                  check=True).stdout
