@@ -33,8 +33,8 @@ def test_bench_physics_c_times_old_and_new_engines_on_the_same_episodes(tmp_path
 def test_bench_learn_pool_measures_each_size_in_its_own_process(tmp_path):
     """`bench learn --pool`: time and peak memory per pool size for today's solver and the baseline
     revision's (unpacked from git), each in a child process; an n whose memory estimate exceeds --max-gb
-    is reported as not run, not attempted: the baseline's n x n Gram at n = 20,000, not today's."""
-    assert cli.main(["bench", "learn", "--pool", "300", "20000", "--max-gb", "1", "--out-dir", str(tmp_path),
+    is reported as not run, not attempted: the baseline's n x n Gram at n = 6,000, not today's."""
+    assert cli.main(["bench", "learn", "--pool", "300", "6000", "--max-gb", "0.3", "--out-dir", str(tmp_path),
                      "--tag", "t", "--features", "60", "--n-select", "20", "--n-test", "200"]) == 0
     out = json.loads((tmp_path / "learn-pool-t.json").read_text())
     rows = {(r["solver"], r["n"]): r for r in out["rows"]}
@@ -42,7 +42,7 @@ def test_bench_learn_pool_measures_each_size_in_its_own_process(tmp_path):
     small = rows["today", 300]
     assert small["run"] and small["warm_s"] > 0 and small["peak_rss_gb"] > 0.05, small
     assert 0.5 < small["mean_accuracy_at_400"] <= 1
-    assert rows["today", 20000]["run"] and rows["today", 20000]["estimate_gb"] < 1
+    assert rows["today", 6000]["run"] and rows["today", 6000]["estimate_gb"] < 0.3
     root = Path(__file__).resolve().parents[1]
     if subprocess.run(["git", "-C", str(root), "cat-file", "-e", "3aafa25^{commit}"]).returncode != 0:
         assert out["solvers"] == ["today"] and "not available" in out["baseline"]
@@ -51,5 +51,5 @@ def test_bench_learn_pool_measures_each_size_in_its_own_process(tmp_path):
     old = rows["baseline 3aafa25", 300]
     # the same measurement of the same cells on the same data: the same models, to float rounding
     assert old["run"] and abs(old["mean_accuracy_at_400"] - small["mean_accuracy_at_400"]) < 0.02
-    big = rows["baseline 3aafa25", 20000]
-    assert not big["run"] and big["estimate_gb"] > 1 and "max-gb" in big["reason"]
+    big = rows["baseline 3aafa25", 6000]
+    assert not big["run"] and big["estimate_gb"] > 0.3 and "max-gb" in big["reason"]
