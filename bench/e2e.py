@@ -143,7 +143,8 @@ def main() -> int:
     ceiling_first = parts.get("ceiling")
     if learn.ceiling and not args.no_warm:
         t0 = time.perf_counter()
-        sweep.batch_ceiling(data, actions, gcfg.n_select, learn.neighbours, learn.svm(), gcfg.scaling)
+        sweep.batch_ceiling(data, actions, gcfg.n_select, learn.neighbours, learn.svm(), gcfg.scaling,
+                            learn.ceiling_passes)
         ceiling_warm = time.perf_counter() - t0
 
     compile_s = {"data_train": _first_batch_excess(batches.get("train", [])),

@@ -96,7 +96,7 @@ def _seconds(event: str, seconds: float, **_) -> None:
 
 def enable(folder: str | os.PathLike | None = None) -> Path | None:
     """Points JAX's persistent cache and Warp's kernel cache at `resolve(folder)` (every program, however
-    short its compilation) and starts counting; returns the folder, or None when caching is off. Call it
+    short its compilation); returns the folder, or None when caching is off. Call it
     before the first compilation: JAX reads the setting once. Warp reads $WARP_CACHE_PATH when it
     initialises, so Warp need not be imported here."""
     path = resolve(folder)

@@ -67,7 +67,7 @@ class LearnConfig:
     reported (boxes of the figures). curve_every: learning-curve spacing (interactions). n_select: m,
     clipped to the data's feature count (TOML: also `features`). neighbours: ReliefF's k. C: SVM hinge weight. seed: orderings
     and LASVM draws. reprocess: greedy steps after each interaction. lasvm_candidates: candidates per
-    LASVM pick. ceiling: also train the batch SVM on all candidates. part_actions: actions per part of
+    LASVM pick. ceiling: also train the batch SVM on all candidates, in at most ceiling_passes passes. part_actions: actions per part of
     the results folder (the unit of resume), None = "auto" (see `curiojax.sweep.part_size`). scaling:
     the features the SVM sees (`grid.GridConfig.scaling`: "none", "bootstrap", "pool", "minmax" or "center")."""
 
@@ -86,6 +86,9 @@ class LearnConfig:
     reprocess: int = key(4, "greedy solver steps after each interaction (LASVM's REPROCESS)", lo=0, hi=1000)
     lasvm_candidates: int = key(50, "candidates drawn per LASVM pick", lo=1, hi=100_000)
     ceiling: bool = key(True, "also train the batch SVM on all training candidates")
+    ceiling_passes: int = key(10_000, "the batch SVM's budget of passes over the candidates (dual coordinate "
+                              "descent; raw scan features need thousands; ceiling.csv says whether it converged)",
+                              lo=1, hi=10_000_000)
     part_actions: int | None = key(None, "actions per stored part (the unit of resume)", int,
                                    allowed='`"auto"` or integer 1..1023', shown='`"auto"`: 1 on a CPU, all on a GPU',
                                    parsed=False)

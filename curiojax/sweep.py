@@ -227,7 +227,7 @@ def _run_parts(chunks, data: LearnData, gcfg: grid.GridConfig, learn: cf.LearnCo
         actions = tuple(a for chunk in chunks for a in chunk)
         spec = part_files.ceiling_spec(run_hash, actions, gcfg.n_select, int(data.X_test.shape[0]))
         ceiling = part("ceiling", spec, lambda: batch_ceiling(data, actions, gcfg.n_select, learn.neighbours,
-                                                              learn.svm(), gcfg.scaling),
+                                                              learn.svm(), gcfg.scaling, learn.ceiling_passes),
                        f"batch SVM on all {n} candidates")
     return _PartsDone(parts, ceiling, seconds, computed, reused)
 
@@ -384,25 +384,22 @@ def ceiling_table(ceiling: dict, majority: np.ndarray, actions: tuple[int, ...],
 # ----------------------------------------------------------------------------------------------
 # The ceiling: the learner's pipeline with every training candidate labelled.
 
-CEILING_PASSES = 10_000   # the batch solver's budget of passes (`batch_svm.fit`): raw scan features need thousands
-
-
 def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm: learner.SVMConfig,
-                  scaling: str = "none") -> dict:
+                  scaling: str = "none", passes: int = cf.LearnConfig.ceiling_passes) -> dict:
     """The batch linear SVM of each action trained on ALL n training candidates, scored on the test set.
 
     The same pipeline as one cell of the grid with n_bootstrap = n: ReliefF (k neighbours) on the whole
     pool picks the top-m features, scaled as the grid's `scaling` says ("bootstrap" and "pool": with the
     pool's mean and std, the pool being this cell's bootstrap set), and LinearSVC's hinge objective with
     C is solved by dual coordinate descent with shrinking (`batch_svm.fit`: max PG - min PG < svm.tol,
-    at most CEILING_PASSES passes; `converged` says which). Memory O(n m) for the selected features;
+    at most `passes` passes, [learn] ceiling_passes; `converged` says which). Memory O(n m) for the selected features;
     ReliefF on the whole pool takes O(n^2 d) time (bounded memory): the ceiling's cost at large n.
     Returns arrays over the actions: accuracy, balanced_accuracy, auc, train_accuracy (float32,
     fractions), converged (bool), decision (A, n_test) the test samples' decision values (margin units);
     and features (m)."""
     idx = jnp.asarray(actions)
     acc, train, conv, f = _ceiling(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx], m, k, svm,
-                                   scaling)
+                                   scaling, passes)
     f, y_test = np.asarray(f), np.asarray(data.y_test)[np.asarray(actions)]
     other = [scores.scores(y, v) for y, v in zip(y_test, f)]
     return dict(accuracy=np.asarray(acc),
@@ -411,8 +408,8 @@ def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm
                 train_accuracy=np.asarray(train), converged=np.asarray(conv), features=np.int64(m), decision=f)
 
 
-@functools.partial(jax.jit, static_argnames=("m", "k", "svm", "scaling"), compiler_options=batch_svm.XLA_OPTIONS)
-def _ceiling(X, Y, X_test, Y_test, m, k, svm, scaling):
+@functools.partial(jax.jit, static_argnames=("m", "k", "svm", "scaling", "passes"), compiler_options=batch_svm.XLA_OPTIONS)
+def _ceiling(X, Y, X_test, Y_test, m, k, svm, scaling, passes):
     """X: (n, d), Y: (A, n), X_test: (n_test, d), Y_test: (A, n_test). The grid's stages with the whole
     pool as the bootstrap set: "bootstrap" and "pool" scaling agree here."""
     tops = grid.select_features(X, Y, k, m)                                   # (A, m)
@@ -421,7 +418,7 @@ def _ceiling(X, Y, X_test, Y_test, m, k, svm, scaling):
     def one(top, y, y_test):
         off, sc = offset[top], scale[top]
         Z, Zt = (X[:, top] - off) / sc, (X_test[:, top] - off) / sc
-        fit = batch_svm.fit(Z, y, svm.C, svm.tol, CEILING_PASSES, jax.random.key(0))
+        fit = batch_svm.fit(Z, y, svm.C, svm.tol, passes, jax.random.key(0))
         f_test = jnp.dot(Zt, fit.w, precision=jax.lax.Precision.HIGHEST) + fit.b
         f_train = jnp.dot(Z, fit.w, precision=jax.lax.Precision.HIGHEST) + fit.b
         return (jnp.mean((f_test > 0) == (y_test == 1)), jnp.mean((f_train > 0) == (y == 1)), fit.converged,

@@ -12,6 +12,7 @@ from curiojax import scene as sc
 from curiojax import scene_json
 
 CFG = sn.ScannerConfig(noise=0.0)
+SCAN = jax.jit(sn.scan, static_argnums=3)   # eager, op by op, one full scan takes tens of seconds on 2 cores
 MOUNT_Z = 0.5
 G = 12
 
@@ -131,8 +132,8 @@ def test_normals_at_a_depth_edge_come_from_the_pixels_surface():
     pixel's own surface: wall normals (-x) above the jump, the box top's (+z) below it."""
     box = {"kind": "box", "size": [0.3, 2.0, 0.4], "xy": [1.0, 0.0], "yaw": 0.0}
     scene = scene_json.scene_from_dict({"room": {"size": 3.0}, "objects": [box]})
-    image = sn.scan(scene, jnp.zeros(3), jax.random.PRNGKey(0), CFG)
-    n, valid = ft.normals(image, CFG)
+    image = SCAN(scene, jnp.zeros(3), jax.random.PRNGKey(0), CFG)
+    n, valid = jax.jit(ft.normals, static_argnums=1)(image, CFG)
     col = 180
     r = np.asarray(image)[:, col]
     edge = int(np.flatnonzero(r > 1.25).max())  # last row on the wall (1.275 m ahead) above the box
@@ -144,10 +145,11 @@ def test_normals_at_a_depth_edge_come_from_the_pixels_surface():
 
 
 def test_noisy_scan_features_stay_finite_and_normalised():
-    scene = sc.random_scene(jax.random.PRNGKey(0), sc.SceneConfig(n_objects=30))
-    pose, scene = sc.place_robot(jax.random.PRNGKey(1), scene)
-    image = sn.scan(scene, pose, jax.random.PRNGKey(2), sn.ScannerConfig())
-    f = np.asarray(ft.features(image)).reshape(900, 39)
+    # jitted: eagerly, op by op, the room, the pose and the scan took a minute on 2 cores
+    scene = jax.jit(sc.random_scene, static_argnums=1)(jax.random.PRNGKey(0), sc.SceneConfig(n_objects=30))
+    pose, scene = jax.jit(sc.place_robot)(jax.random.PRNGKey(1), scene)
+    image = SCAN(scene, pose, jax.random.PRNGKey(2), sn.ScannerConfig())
+    f = np.asarray(jax.jit(ft.features)(image)).reshape(900, 39)
     assert np.isfinite(f).all()
     assert np.all(f[:, 3:21].sum(1) <= 1 + 1e-5) and np.all(f[:, 21:].sum(1) <= f[:, 3:21].sum(1) + 1e-5)
     assert np.all((f[:, 0] <= f[:, 2]) & (f[:, 2] <= f[:, 1]))

@@ -115,7 +115,8 @@ def test_candidates_and_walls():
 
 
 def test_agreement_with_c_on_random_rooms():
-    """30 random 30-object rooms, one pose each, 7 actions: the oracle's labels against C mj_step's."""
+    """30 random 30-object rooms, one pose each, 7 actions: the oracle's labels against C mj_step's (the
+    rollout engine of `[data] engine = "c"`)."""
     @jax.jit
     def rooms(keys):
         scenes = jax.vmap(lambda k: sc.random_scene(k, sc.SceneConfig(n_objects=30)))(keys)
@@ -126,8 +127,8 @@ def test_agreement_with_c_on_random_rooms():
 
     keys = jax.random.split(jax.random.PRNGKey(20), 30)
     scenes, poses, cleared, eps = rooms(keys)
-    with ph.ReferencePool(CFG, processes=1) as pool:
-        ref = pool.outcomes(jax.tree.map(np.asarray, eps))                    # (rooms, A)
+    with ph.RolloutEngine(CFG) as engine:   # C mj_step as the datasets' CPU engine runs it
+        ref = engine.outcomes(jax.tree.map(np.asarray, eps))                  # (rooms, A)
     oracle = np.stack([oracle_outcomes(jax.tree.map(lambda x: x[r], scenes), np.asarray(poses[r])[None],
                                        np.asarray(cleared.valid[r])[None], CFG).traversable[:, 0]
                        for r in range(len(keys))])                           # (rooms, A)

@@ -148,8 +148,8 @@ def test_k_nearest_objects_give_the_labels_of_all_objects():
     episodes here; 48 of 48 agreed in a longer run, see PhysicsConfig.k_objects)."""
     cfg = ph.PhysicsConfig()
     keys = jax.random.split(jax.random.PRNGKey(3), 3)
-    scenes = jax.vmap(sc.random_scene)(keys)
-    poses, scenes = jax.vmap(sc.place_robot)(jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), scenes)
+    scenes = jax.jit(jax.vmap(sc.random_scene))(keys)
+    poses, scenes = jax.jit(jax.vmap(sc.place_robot))(jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), scenes)
     import multiprocessing
     import os
     from curiojax.benchmarks.physics import _c_pair  # (slots label, flagged, all-objects label, flagged)

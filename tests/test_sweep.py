@@ -378,3 +378,6 @@ def test_ceiling_is_linear_svc_on_all_candidates(scaling):
     assert np.mean((out["decision"][0] > 0) == (f_ref > 0)) >= 0.99
     np.testing.assert_allclose(out["decision"][0], f_ref, atol=0.05 * np.abs(f_ref).max())
     assert abs(float(out["accuracy"][0]) - ref.score(Zt, y[0, n:])) <= 2 / n_test
+    if scaling == "none":   # [learn] ceiling_passes is the budget: raw features need far more than 3 passes
+        short = sweep.batch_ceiling(data, (0,), m, 10, learner.SVMConfig(), scaling, passes=3)
+        assert not bool(short["converged"][0])

@@ -131,7 +131,8 @@ def run_audit(ds, learn, physics: ph.PhysicsConfig | None, config: AuditConfig =
     n_actions = ds.y_train.shape[0]
     actions = tuple(range(n_actions))
     d = ds.X_train.shape[1]
-    ceiling = sweep.batch_ceiling(data, actions, min(learn.n_select, d), learn.neighbours, learn.svm(), learn.scaling)
+    ceiling = sweep.batch_ceiling(data, actions, min(learn.n_select, d), learn.neighbours, learn.svm(), learn.scaling,
+                                  learn.ceiling_passes)
     probe = fit_probe(ds.X_train, ds.y_train, ds.X_test, config.probe, k_probe)
     phys = physics or ph.PhysicsConfig()
     goal = phys.success_fraction * phys.expected

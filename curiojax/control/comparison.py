@@ -62,10 +62,15 @@ def run_rooms(config: WanderConfig, policy: str, classifiers: Classifiers | None
     return jax.tree.map(lambda *a: np.concatenate(a), *parts)
 
 
-@functools.lru_cache(maxsize=8)
 def _rooms_runner(config: WanderConfig, policy: str, rooms: int = 1, progress: bool = False):
-    """One compiled, room-vmapped wander per (config, policy, rooms): both learned controllers share one.
-    rooms: the rooms run at once, needed by physics engine "warp" only (1 otherwise, one compile for all)."""
+    """One compiled, room-vmapped wander per (config, policy, rooms, progress): both learned controllers
+    share one. rooms: the rooms run at once, needed by physics engine "warp" only (1 otherwise, one
+    compile for all)."""
+    return _runner(config, policy, rooms, progress)   # one cache key however the defaults are spelt
+
+
+@functools.lru_cache(maxsize=8)
+def _runner(config: WanderConfig, policy: str, rooms: int, progress: bool):
     return jax.jit(jax.vmap(make_wander(config, policy, rooms, progress), in_axes=(None, 0, 0, 0)))
 
 
