@@ -1,9 +1,13 @@
-"""Time and convergence of the batch ceiling (`sweep.batch_ceiling`) on a dataset, for several budgets
-of passes, as a sweep file's [learn] sets it up (all actions, its n_select, neighbours, C, scaling).
+"""Time and convergence of the batch ceiling's solver on a dataset, for several budgets of passes
+(`[learn] ceiling_passes`), as a sweep file's [learn] sets it up (all actions, its n_select, neighbours,
+C, scaling "none" or "pool").
 
     python bench/ceiling.py DATASET.npz [--config sweeps/paper.toml] [--passes 1000 10000] [--json FILE]
 
-Each budget runs twice (compilation, then warm). Writes results/bench/ceiling-<config name>-<platform>.json.
+The ceiling's two stages are timed apart (each run once, its compilation included): ReliefF on the whole
+pool picks each action's m features (`sweep.ceiling_features`, once), then `sweep.ceiling_fit` solves
+the actions side by side for each budget: seconds, passes made, whether it
+converged, the duality gap, train and test accuracy. Writes results/bench/ceiling-<config name>-<platform>.json.
 """
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from curiojax import config, dataset, sweep
@@ -32,24 +37,27 @@ def main() -> int:
     actions = tuple(range(data.y_train.shape[0]))
     m = min(learn.n_select, data.X_train.shape[1])
     info = device_info()
-    rows = []
-    for passes in args.passes:
-        seconds = []
-        for _ in range(2):
-            t0 = time.perf_counter()
-            out = sweep.batch_ceiling(data, actions, m, learn.neighbours, learn.svm(), learn.scaling, passes)
-            seconds.append(time.perf_counter() - t0)
-        rows.append(dict(passes=passes, first_s=seconds[0], warm_s=seconds[1],
-                         converged=np.asarray(out["converged"]).tolist(),
-                         accuracy=[round(float(a), 4) for a in out["accuracy"]],
-                         train_accuracy=[round(float(a), 4) for a in out["train_accuracy"]]))
-        print(json.dumps(rows[-1]), flush=True)
-    majority = [round(float(a), 4) for a in sweep.majority_rate(data, actions)]
+    path = Path(args.json or f"results/bench/ceiling-{cfg.name}-{info['platform']}.json")
     result = dict(benchmark="ceiling", dataset=str(args.dataset), config=args.config, device=info,
                   n=int(data.X_train.shape[0]), n_test=int(data.X_test.shape[0]), d=int(data.X_train.shape[1]),
-                  m=m, scaling=learn.scaling, C=learn.C, majority=majority, rows=rows)
-    path = Path(args.json or f"results/bench/ceiling-{cfg.name}-{info['platform']}.json")
-    write_text_atomic(path, json.dumps(result, indent=1) + "\n")
+                  m=m, neighbours=learn.neighbours, scaling=learn.scaling, C=learn.C,
+                  majority=[round(float(a), 4) for a in sweep.majority_rate(data, actions)], rows=[])
+    t0 = time.perf_counter()
+    tops = jax.block_until_ready(sweep.ceiling_features(data.X_train, data.y_train, learn.neighbours, m))
+    result["relief_s"] = time.perf_counter() - t0
+    print(json.dumps(dict(relief_s=result["relief_s"])), flush=True)
+    for passes in args.passes:
+        t0 = time.perf_counter()
+        fit = jax.block_until_ready(sweep.ceiling_fit(data.X_train, data.y_train, data.X_test, data.y_test, tops,
+                                                      learn.svm(), learn.scaling, passes))
+        result["rows"].append(dict(passes=passes, solver_s=time.perf_counter() - t0,
+                                   converged=np.asarray(fit.converged).tolist(),
+                                   passes_made=np.asarray(fit.passes).tolist(),
+                                   gap=[round(float(g), 5) for g in fit.gap],
+                                   train_accuracy=[round(float(a), 4) for a in fit.train_accuracy],
+                                   accuracy=[round(float(a), 4) for a in fit.accuracy]))
+        print(json.dumps(result["rows"][-1]), flush=True)
+        write_text_atomic(path, json.dumps(result, indent=1) + "\n")
     print(path)
     return 0
 

@@ -398,21 +398,43 @@ def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm
     fractions), converged (bool), decision (A, n_test) the test samples' decision values (margin units);
     and features (m)."""
     idx = jnp.asarray(actions)
-    acc, train, conv, f = _ceiling(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx], m, k, svm,
-                                   scaling, passes)
-    f, y_test = np.asarray(f), np.asarray(data.y_test)[np.asarray(actions)]
+    tops = ceiling_features(data.X_train, data.y_train[idx], k, m)
+    fit = ceiling_fit(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx], tops, svm, scaling, passes)
+    f, y_test = np.asarray(fit.decision), np.asarray(data.y_test)[np.asarray(actions)]
     other = [scores.scores(y, v) for y, v in zip(y_test, f)]
-    return dict(accuracy=np.asarray(acc),
+    return dict(accuracy=np.asarray(fit.accuracy),
                 balanced_accuracy=np.array([s["balanced_accuracy"] for s in other], np.float32),
                 auc=np.array([np.nan if s["auc"] is None else s["auc"] for s in other], np.float32),
-                train_accuracy=np.asarray(train), converged=np.asarray(conv), features=np.int64(m), decision=f)
+                train_accuracy=np.asarray(fit.train_accuracy), converged=np.asarray(fit.converged),
+                features=np.int64(m), decision=f)
 
 
-@functools.partial(jax.jit, static_argnames=("m", "k", "svm", "scaling", "passes"), compiler_options=batch_svm.XLA_OPTIONS)
-def _ceiling(X, Y, X_test, Y_test, m, k, svm, scaling, passes):
-    """X: (n, d), Y: (A, n), X_test: (n_test, d), Y_test: (A, n_test). The grid's stages with the whole
-    pool as the bootstrap set: "bootstrap" and "pool" scaling agree here."""
-    tops = grid.select_features(X, Y, k, m)                                   # (A, m)
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class CeilingFit:
+    """`ceiling_fit`'s arrays over the actions A: accuracy, train_accuracy (A,) fractions; converged (A,)
+    bool; passes (A,) int32 made; gap (A,) max PG - min PG at the end (margin units); decision
+    (A, n_test) the test samples' decision values."""
+
+    accuracy: jax.Array
+    train_accuracy: jax.Array
+    converged: jax.Array
+    passes: jax.Array
+    gap: jax.Array
+    decision: jax.Array
+
+
+@functools.partial(jax.jit, static_argnames=("k", "m"))
+def ceiling_features(X, Y, k: int, m: int) -> jax.Array:
+    """The ceiling's first stage, ReliefF on the whole pool: (A, m) feature indices (X (n, d), Y (A, n))."""
+    return grid.select_features(X, Y, k, m)
+
+
+@functools.partial(jax.jit, static_argnames=("svm", "scaling", "passes"), compiler_options=batch_svm.XLA_OPTIONS)
+def ceiling_fit(X, Y, X_test, Y_test, tops, svm: learner.SVMConfig, scaling: str, passes: int) -> CeilingFit:
+    """The ceiling's second stage: X (n, d), Y (A, n), X_test (n_test, d), Y_test (A, n_test), tops (A, m)
+    from `ceiling_features`. The grid's stages with the whole pool as the bootstrap set: "bootstrap" and
+    "pool" scaling agree here."""
     offset, scale = grid.pool_stats(X, "pool" if scaling == "bootstrap" else scaling)
 
     def one(top, y, y_test):
@@ -421,8 +443,9 @@ def _ceiling(X, Y, X_test, Y_test, m, k, svm, scaling, passes):
         fit = batch_svm.fit(Z, y, svm.C, svm.tol, passes, jax.random.key(0))
         f_test = jnp.dot(Zt, fit.w, precision=jax.lax.Precision.HIGHEST) + fit.b
         f_train = jnp.dot(Z, fit.w, precision=jax.lax.Precision.HIGHEST) + fit.b
-        return (jnp.mean((f_test > 0) == (y_test == 1)), jnp.mean((f_train > 0) == (y == 1)), fit.converged,
-                f_test)
+        return CeilingFit(accuracy=jnp.mean((f_test > 0) == (y_test == 1)),
+                          train_accuracy=jnp.mean((f_train > 0) == (y == 1)), converged=fit.converged,
+                          passes=fit.passes, gap=fit.gap, decision=f_test)
 
     # vmapped: the solver's loops are sequential chains of small steps, so the actions run side by side.
     return jax.vmap(one)(tops, Y, Y_test)
