@@ -392,8 +392,9 @@ def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm
     pool picks the top-m features, scaled as the grid's `scaling` says ("bootstrap" and "pool": with the
     pool's mean and std, the pool being this cell's bootstrap set), and LinearSVC's hinge objective with
     C is solved by dual coordinate descent with shrinking (`batch_svm.fit`: max PG - min PG < svm.tol,
-    at most `passes` passes, [learn] ceiling_passes; `converged` says which). Memory O(n m) for the selected features;
-    ReliefF on the whole pool takes O(n^2 d) time (bounded memory): the ceiling's cost at large n.
+    at most `passes` passes, [learn] ceiling_passes; `converged` says which). Two jitted stages,
+    `ceiling_features` then `ceiling_fit`. Memory O(n m) for the selected features; ReliefF on the
+    whole pool takes O(n^2 d) time (bounded memory): the ceiling's cost at large n.
     Returns arrays over the actions: accuracy, balanced_accuracy, auc, train_accuracy (float32,
     fractions), converged (bool), decision (A, n_test) the test samples' decision values (margin units);
     and features (m)."""
