@@ -66,14 +66,11 @@ def _twice(args) -> int:
             runs.append(run)
     info = runs[0]["device"]
     json_path = Path(args.json or f"results/bench/{cfg.name}-compile-cache-{info['platform']}.json")
-    stages = ("imports", "data", "sweep", "report", "total")
+    pair = lambda get: {"first": get(runs[0]), "second": get(runs[1])}   # noqa: E731
     result = {"benchmark": "compile-cache", "config": str(args.config), "device": info, "compile_cache": cc,
               "engine": runs[0]["data"]["engine"],
-              "wall_s": {name: {"first": r0, "second": r1} for name in stages
-                         for r0, r1 in [(runs[0]["wall_s"][name], runs[1]["wall_s"][name])]},
-              "process_wall_s": {"first": runs[0]["process_wall_s"], "second": runs[1]["process_wall_s"]},
-              "compilation": {"first": runs[0]["compilation"], "second": runs[1]["compilation"]},
-              "parts_s": {"first": runs[0]["parts_s"], "second": runs[1]["parts_s"]},
+              "wall_s": {name: pair(lambda r: r["wall_s"][name]) for name in runs[0]["wall_s"]},
+              **{key: pair(lambda r: r[key]) for key in ("process_wall_s", "compilation", "parts_s")},
               "same_tables": runs[0]["tables_sha256"] == runs[1]["tables_sha256"]}
     write_text_atomic(json_path, json.dumps(result, indent=1) + "\n")
     print(json.dumps(result["wall_s"]), json.dumps(result["compilation"]), file=sys.stderr)

@@ -65,19 +65,17 @@ def default_folder() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "curiojax"
 
 
+def _resolve(folder: str | os.PathLike | None) -> tuple[Path | None, str | None]:
+    """`resolve`'s folder and the field that named it (None: nobody did, it is the default)."""
+    chosen, field = ((folder, "--compile-cache") if folder is not None else
+                     (os.environ[ENV], f"${ENV}") if os.environ.get(ENV) else (default_folder(), None))
+    return (None if str(chosen).strip().lower() == OFF else Path(chosen).expanduser()), field
+
+
 def resolve(folder: str | os.PathLike | None = None) -> Path | None:
     """The cache folder a run uses: `folder`, else $CURIOJAX_COMPILE_CACHE, else `default_folder()`;
     None when the one given is "none"."""
-    chosen = folder if folder is not None else os.environ.get(ENV) or default_folder()
-    return None if str(chosen).strip().lower() == OFF else Path(chosen).expanduser()
-
-
-def _writable(path: Path) -> bool:
-    try:
-        check_folder_destination(path, "cache")
-        return True
-    except ConfigError:
-        return False
+    return _resolve(folder)[0]
 
 
 def _count(event: str, **_) -> None:
@@ -99,15 +97,16 @@ def enable(folder: str | os.PathLike | None = None) -> Path | None:
     short its compilation); returns the folder, or None when caching is off. Call it
     before the first compilation: JAX reads the setting once. Warp reads $WARP_CACHE_PATH when it
     initialises, so Warp need not be imported here."""
-    path = resolve(folder)
+    path, field = _resolve(folder)
+    if path is not None:
+        try:
+            check_folder_destination(path, field or "compile cache")
+        except ConfigError:
+            if field:   # a folder the user named must be usable; the default one quietly turns caching off
+                raise
+            path = None
     _stats.folder = None if path is None else str(path)
     if path is None:
-        return None
-    explicit = folder is not None or bool(os.environ.get(ENV))
-    if explicit:   # a folder the user named must be usable; the default one quietly turns caching off
-        check_folder_destination(path, "--compile-cache" if folder is not None else f"${ENV}")
-    elif not _writable(path):
-        _stats.folder = None
         return None
     jax.config.update("jax_compilation_cache_dir", str(path / "jax"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)

@@ -79,6 +79,14 @@ def test_folder_rules(monkeypatch, tmp_path):
     assert compile_cache.resolve() is None
 
 
+def test_an_unusable_default_folder_turns_caching_off(monkeypatch, tmp_path):
+    """Nobody named a folder and the default lies under a file: no error, nothing cached."""
+    (tmp_path / "afile").write_text("x")
+    monkeypatch.delenv(compile_cache.ENV, raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "afile"))
+    assert compile_cache.enable() is None and compile_cache.stats().folder is None
+
+
 @pytest.mark.parametrize("how", ["flag", "env"])
 def test_a_file_as_the_folder_is_refused(tmp_path, how):
     f = tmp_path / "afile"

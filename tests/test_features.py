@@ -12,7 +12,7 @@ from curiojax import scene as sc
 from curiojax import scene_json
 
 CFG = sn.ScannerConfig(noise=0.0)
-SCAN = jax.jit(sn.scan, static_argnums=3)   # eager, op by op, one full scan takes tens of seconds on 2 cores
+SCAN = jax.jit(sn.scan, static_argnums=3)   # eager, op by op, a full scan took tens of seconds on 2 cores
 MOUNT_Z = 0.5
 G = 12
 
@@ -145,7 +145,6 @@ def test_normals_at_a_depth_edge_come_from_the_pixels_surface():
 
 
 def test_noisy_scan_features_stay_finite_and_normalised():
-    # jitted: eagerly, op by op, the room, the pose and the scan took a minute on 2 cores
     scene = jax.jit(sc.random_scene, static_argnums=1)(jax.random.PRNGKey(0), sc.SceneConfig(n_objects=30))
     pose, scene = jax.jit(sc.place_robot)(jax.random.PRNGKey(1), scene)
     image = SCAN(scene, pose, jax.random.PRNGKey(2), sn.ScannerConfig())

@@ -32,11 +32,10 @@ def test_batch_equals_one_episode_at_a_time_and_chunking_changes_nothing():
     np.testing.assert_allclose(np.asarray(pose), np.asarray(big.poses[1, 2]), atol=1e-6)
     np.testing.assert_allclose(np.asarray(feats), np.asarray(big.features[1, 2]), atol=1e-5)
     assert np.array_equal(np.asarray(here.valid), np.asarray(big.present[1, 2]))
-    @jax.jit
     def clear(r, p):
         here = jax.tree.map(lambda a: a[r], big.scenes)
         return sc.footprint_clear(sc.Scene(**{**here.__dict__, "valid": big.present[r, p]}), big.poses[r, p])
-    assert all(bool(clear(r, p)) for r in range(2) for p in range(3))
+    assert all(bool(jax.jit(clear)(r, p)) for r in range(2) for p in range(3))
 
 
 def run_cli(*args):

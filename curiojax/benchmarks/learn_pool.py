@@ -6,9 +6,9 @@ peak resident memory (`ru_maxrss`) is its own: the paper's nine cells on synthet
 (`learn.synthetic`: d features, m selected, n_test test samples; A actions, O orderings; by default
 d = 300, m = 100, 1,000, 1, 1), compiled and run once, then run again (warm). The baseline is the
 package as it was at a git revision (default `BASELINE`: the last with the n x n Gram solver), unpacked
-with `git archive` into a temporary folder (or a folder already holding it) and run the same way; an n whose estimate (that revision's
-`grid.bytes_per_ordering`) exceeds `--max-gb` is reported, not run. Writes
-results/bench/learn-pool-<tag>.json.
+with `git archive` into a temporary folder (or a folder already holding it) and run the same way; an n
+whose estimate (that revision's `grid.bytes_per_ordering`) exceeds `--max-gb` is reported, not run.
+Writes results/bench/learn-pool-<tag>.json.
 """
 from __future__ import annotations
 
