@@ -9,7 +9,7 @@ import sys
 from curiojax import compile_cache
 from curiojax.errors import ConfigError
 from curiojax.commands.bench import NAMES as BENCHMARKS
-from curiojax.grid import SCALINGS
+from curiojax.grid import SCALINGS, GridConfig
 
 ENGINE_ALIASES = {"jax": "mjx"}  # the MJX engine's older spelling (PhysicsConfig.impl "jax", --physics-impl jax)
 
@@ -71,7 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", choices=BENCHMARKS)
     p.add_argument("--out-dir", default="results/bench", help="folder for the JSON result")
     p.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
-    p.add_argument("--tag", default=None, help="suffix of the JSON file name (default: cpu or gpu; scale: <platform>-<N>dev)")
+    p.add_argument("--tag", default=None, help="suffix of the JSON file name (default: cpu or gpu; scale: "
+                                               "<platform>-<N>dev; online: the dataset's stem, then -<platform>)")
     p.add_argument("--batches", type=int, nargs="+", default=None,
                    help="physics: the batch sizes to time (default 256 4096 16384 on a GPU, 64 on a CPU)")
     p.add_argument("--engine", "--impl", dest="engine", nargs="+", type=_engine, choices=("mjx", "warp", "c"),
@@ -85,13 +86,28 @@ def build_parser() -> argparse.ArgumentParser:
                    help="learn --pool: skip an n whose memory estimate exceeds this (GB)")
     for flag, what in (("--features", "features d of the synthetic data (default 300)"),
                        ("--n-select", "features m ReliefF keeps, as [learn] n_select (default 100)"),
-                       ("--n-test", "test samples (default 1000)"), ("--actions", "actions (default 1)"),
-                       ("--orderings", "orderings, as [learn] orderings (default 1)")):
+                       ("--n-test", "test samples (default 1000)"), ("--actions", "actions (default 1)")):
         p.add_argument(flag, type=int, default=None, help=f"learn --pool: {what}")
+    p.add_argument("--orderings", type=int, default=None,
+                   help="learn --pool: orderings, as [learn] orderings (default 1); online: orderings (default 6, "
+                        "--quick 2)")
     p.add_argument("--cold-only", action="store_true", help="learn --pool: one run each (compile included), no warm run")
     p.add_argument("--baseline", default=None,
                    help="learn --pool: the git revision whose solver runs beside today's, or a folder holding "
                         "its curiojax/ (default: the last with the n x n Gram; none: skip it)")
+    p.add_argument("--dataset", metavar="FILE.npz",
+                   help="online: the data, as `curiojax sweep --dataset` reads it (or --public)")
+    p.add_argument("--public", metavar="NAME", help="online: scikit-learn's bundled breast_cancer or digits (digit >= "
+                                                    "5), raw units, split 60/40 into pool and test (or --dataset)")
+    p.add_argument("--n-bootstrap", type=int, default=None,
+                   help="online: bootstrap samples of both cells (default 50; 25 with --public)")
+    p.add_argument("--checkpoints", type=int, nargs="+", default=None, metavar="K",
+                   help="online: interaction counts compared, in n_bootstrap..pool size (default 100 250 400; "
+                        "50 100 200 with --public; clipped to the pool)")
+    p.add_argument("--scaling", default=None, help=f"online: as [learn] scaling: {', '.join(SCALINGS)} "
+                                                   "(default GridConfig's)")
+    p.add_argument("--bias", default=None, help="online: the learner's bias, learner.SVMConfig.bias: free or "
+                                                "regularised (default SVMConfig's)")
     p.set_defaults(func=_command("bench"))
 
     p = sub.add_parser("run", help="a sweep file end to end: data, sweep, report (keys: sweeps/README.md)")
@@ -131,8 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "controllers over --rooms rooms: compare.md, compare.json, compare.png")
     p.add_argument("--rooms", type=int, default=4, help="with --compare: random rooms (default 4)")
     p.add_argument("--chunk", type=int, default=None, help="with --compare: rooms run at once (default all)")
-    p.add_argument("--scaling", choices=SCALINGS, default="none",
-                   help="feature scaling of the trained classifiers, as [learn] scaling (default none)")
+    p.add_argument("--scaling", choices=SCALINGS, default=GridConfig.scaling,
+                   help=f"feature scaling of the trained classifiers, as [learn] scaling (default {GridConfig.scaling})")
     p.add_argument("--slots", type=int, nargs=3, default=None, metavar=("BOXES", "SPHERES", "CYLINDERS"),
                    help="objects simulated per action (default 4 4 6); in dense clutter 8 8 12 leaves far fewer "
                         "actions that run into unsimulated objects (see curiojax.control)")

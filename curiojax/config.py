@@ -81,9 +81,17 @@ class LearnConfig:
     curve_every: int = key(10, "learning-curve spacing (interactions)", lo=1, hi=10_000_000)
     n_select: int = key(2500, "m, features kept by ReliefF; clipped to the data's feature count", lo=1, hi=10_000_000)
     neighbours: int = key(10, "k, ReliefF's nearest hits and misses", lo=1, hi=10_000)
-    C: float = key(1.0, "the SVM's hinge weight (LinearSVC's C)", lo=0.0, hi=math.inf, open_lo=True)
+    C: float = key(1.0, "the SVM's hinge weight (C of LinearSVC and SVC)", lo=0.0, hi=math.inf, open_lo=True)
+    bias: str = key("free", 'the SVM\'s bias: `"free"`, unregularised (LASVM, libsvm, `SVC`; pair steps keep '
+                    'sum alpha s = 0); `"regularised"`, penalised like a weight on a constant feature 1 '
+                    "(liblinear's `intercept_scaling = 1`, `LinearSVC`)", choices=learner.BIASES)
+    tol: float = key(1e-3, "the solvers' KKT tolerance (margin units): the bootstrap, REPROCESS and the ceiling "
+                     "stop below it; results.csv's `violation` is read against it", lo=0.0, hi=1.0, open_lo=True)
     seed: int = key(0, "the orderings and LASVM's draws (the same for every action)", lo=0, hi=2**31 - 1)
-    reprocess: int = key(4, "greedy solver steps after each interaction (LASVM's REPROCESS)", lo=0, hi=1000)
+    reprocess: int = key(learner.SVMConfig.reprocess, "at most this many REPROCESS steps after each interaction "
+                         "(LASVM's), fewer once the KKT violation is below `tol`", lo=0, hi=100_000)
+    finish: int = key(learner.SVMConfig.finish, "at most this many REPROCESS steps after a checkpoint's interaction "
+                      "(the scored models are finished to `tol`; the stream goes on from them)", lo=0, hi=10_000_000)
     lasvm_candidates: int = key(50, "candidates drawn per LASVM pick", lo=1, hi=100_000)
     ceiling: bool = key(True, "also train the batch SVM on all training candidates")
     ceiling_passes: int = key(10_000, "the batch SVM's budget of passes over the candidates (dual coordinate "
@@ -92,7 +100,7 @@ class LearnConfig:
     part_actions: int | None = key(None, "actions per stored part (the unit of resume)", int,
                                    allowed='`"auto"` or integer 1..1023', shown='`"auto"`: 1 on a CPU, all on a GPU',
                                    parsed=False)
-    scaling: str = key("none", 'what the SVM sees of the selected features: `"none"`, as they are (metres and '
+    scaling: str = key("pool", 'what the SVM sees of the selected features: `"none"`, as they are (metres and '
                        'histogram fractions); `"bootstrap"` / `"pool"`, standardised with the bootstrap set\'s / '
                        'the whole pool\'s mean and std; `"minmax"`, the pool\'s range onto [0, 1]; `"center"`, '
                        "the pool's mean taken off (see docs/design.md)", choices=SCALINGS)
@@ -106,7 +114,8 @@ class LearnConfig:
         return tuple(dict.fromkeys(s for cs in self.sets for s in cs.cells()))
 
     def svm(self) -> learner.SVMConfig:
-        return learner.SVMConfig(C=self.C, reprocess=self.reprocess, lasvm_candidates=self.lasvm_candidates)
+        return learner.SVMConfig(C=self.C, bias=self.bias, reprocess=self.reprocess, finish=self.finish,
+                                 tol=self.tol, lasvm_candidates=self.lasvm_candidates)
 
     def grid(self, n_features: int) -> GridConfig:
         """The grid of `curiojax.grid` for data with n_features features (m clipped to it)."""

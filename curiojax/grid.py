@@ -98,9 +98,9 @@ class GridConfig:
     checkpoints: interaction counts reported; curve_every: learning-curve spacing (interactions).
     svm: the learner's settings. orderings_per_chunk: orderings run at once (None: as fit memory).
     scaling: what the SVM sees of the selected features: "none", the features as they are (metres and
-    histogram fractions); "bootstrap", each standardised with the bootstrap set's mean and std; "pool",
-    each standardised with the mean and std of the whole candidate pool (its scans, not its labels: the
-    candidates are there before the robot acts); "minmax", the pool's range of each mapped onto [0, 1]
+    histogram fractions); "bootstrap", each standardised with the bootstrap set's mean and std; "pool"
+    (default), each standardised with the mean and std of the whole candidate pool (its scans, not its
+    labels: the candidates are there before the robot acts); "minmax", the pool's range of each mapped onto [0, 1]
     (LIBSVM's svm-scale); "center", the pool's mean taken off, the scale kept. A std (range) below 1e-6
     counts as 1. The measured comparison: docs/design.md, "Feature scaling"."""
 
@@ -112,7 +112,7 @@ class GridConfig:
     curve_every: int = 10
     svm: learner.SVMConfig = learner.SVMConfig()
     orderings_per_chunk: int | None = None
-    scaling: str = "none"
+    scaling: str = "pool"
 
     @property
     def score_at(self) -> tuple[int, ...]:
@@ -140,7 +140,9 @@ class GridConfig:
                "a non-empty tuple of interaction counts >= 1", self.checkpoints)
         check(self.curve_every >= 1, "curve_every", ">= 1", self.curve_every)
         check(self.svm.C > 0, "svm.C", "> 0", self.svm.C)
+        check(self.svm.bias in learner.BIASES, "svm.bias", f"one of {', '.join(learner.BIASES)}", self.svm.bias)
         check(self.svm.reprocess >= 0, "svm.reprocess", ">= 0", self.svm.reprocess)
+        check(self.svm.finish >= 0, "svm.finish", ">= 0", self.svm.finish)
         check(self.svm.tol > 0, "svm.tol", "> 0", self.svm.tol)
         check(self.svm.bootstrap_steps >= 1, "svm.bootstrap_steps", ">= 1", self.svm.bootstrap_steps)
         check(self.svm.lasvm_candidates >= 1, "svm.lasvm_candidates", ">= 1", self.svm.lasvm_candidates)
@@ -158,6 +160,8 @@ class GridResult:
     accuracy: (A, O, S, Q) float32 test accuracy (fraction) of the model at each checkpoint;
     balanced_accuracy, auc: the same models' balanced accuracy and ROC AUC (`curiojax.scores`; auc NaN
     when the test labels have one class).
+    violation: (A, O, S, Q) float32 the scored model's KKT violation on the samples it had labelled
+    (margin units, `learner.violation`): <= svm.tol where the solver converged.
     reached: (A, O, S, Q) bool the checkpoint's interaction happened; else the final model was scored.
     consumed: (A, O, S, Q) int32 candidates used (bootstrap included) when the checkpoint was reached.
     interactions, candidates: (A, O, S) int32 totals at the end of the stream.
@@ -167,6 +171,7 @@ class GridResult:
     accuracy: jax.Array
     balanced_accuracy: jax.Array
     auc: jax.Array
+    violation: jax.Array
     reached: jax.Array
     consumed: jax.Array
     interactions: jax.Array
@@ -197,13 +202,13 @@ def scale_stats(Z, scaling: str, boot_weights=None, axis: int = 0, xp=jnp):
 
 def bytes_per_ordering(data: LearnData, cfg: GridConfig) -> int:
     """Rough peak memory of one ordering (bytes), beyond the data shared by all (`learner`'s costs):
-    per (action, cell) run L slots of features and kernel, its logs and checkpoints; per (action,
+    per (action, cell) run L slots of features and kernel and its checkpoints' models; per (action,
     bootstrap size) the bootstrap model's; ReliefF's distances; one flag a candidate for LASVM's draws."""
     (a, n), (n_test, d), m, u = data.y_train.shape, data.X_test.shape, cfg.n_select, len(cfg.bootstrap_sizes)
     sizes, q, runs = cfg.bootstrap_sizes, len(cfg.score_at), len(distinct_cells(cfg.cells)[0])
     slots = learner.slots_for(cfg.score_at, sizes[-1], n)
     state = slots * (m + slots + 4) + m
-    run = 2 * state + slots * (2 * (1 + cfg.svm.reprocess) + 1) + q * (2 * slots + m) + 3 * m
+    run = 2 * state + slots + q * (2 * slots + m + 2) + 3 * m
     if any(c.rule == "lasvm" for c in cfg.cells):
         run += n
     relief_tmp = 2 * u * sizes[-1] * d + sizes[-1] ** 2 * a
@@ -281,6 +286,18 @@ def _run_grid(data: LearnData, cfg: GridConfig, key: jax.Array, mesh=None) -> Gr
     return jax.tree.map(lambda x: jnp.moveaxis(x[:cfg.orderings], 0, 1), out)   # (O, A, ...) -> (A, O, ...)
 
 
+def _permutation(key: jax.Array, n: int) -> jax.Array:
+    return jax.random.permutation(key, n).astype(jnp.int32)
+
+
+def ordering_permutations(key: jax.Array, orderings: int, n: int) -> jax.Array:
+    """(orderings, n) int32: the candidates of the pool in the stream order of each ordering of
+    `run_grid(data, cfg, key)` (ordering o's first n_bootstrap are its bootstrap set), e.g. to train a
+    batch SVM on exactly the samples a run labelled."""
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(orderings))
+    return jax.vmap(lambda k: _permutation(jax.random.split(k)[0], n))(keys)
+
+
 def _map_orderings(data: LearnData, cfg: GridConfig, keys: jax.Array) -> GridResult:
     """The orderings of `keys` (O,), `orderings_per_chunk` at a time (O a multiple of it); fields as
     GridResult with the ordering axis first."""
@@ -322,7 +339,7 @@ def _orderings(data: LearnData, XT_test: jax.Array, stats, cfg: GridConfig, keys
     u_list = [sizes.index(s.n_bootstrap) for s in runs]
     u_of = jnp.asarray(u_list)
     k_perm, k_stream = jnp.moveaxis(jax.vmap(jax.random.split)(keys), 1, 0)
-    perms = jax.vmap(lambda k: jax.random.permutation(k, n))(k_perm).astype(jnp.int32)   # (O, n)
+    perms = jax.vmap(lambda k: _permutation(k, n))(k_perm)                        # (O, n)
 
     # ReliefF for every (O, U, A): each bootstrap set at its own size (not padded to the largest: the cost
     # goes as n_bootstrap^2), vmapping y so that the distances stay out of the action axis.
@@ -386,7 +403,7 @@ def _orderings(data: LearnData, XT_test: jax.Array, stats, cfg: GridConfig, keys
             acc[c] = a_u[:, :, j]
     acc = jnp.stack(acc, axis=2)[:, :, jnp.asarray(run_of)]                       # (O, A, S, Q, 3)
     per_setting = jnp.asarray(run_of)
-    fields = (res.reached, res.consumed, res.interactions, res.candidates)
+    fields = (res.violation, res.reached, res.consumed, res.interactions, res.candidates)
     fields = tuple(by_run(x)[:, :, per_setting] for x in fields)
     return GridResult(acc[..., 0], acc[..., 1], acc[..., 2], *fields, jnp.swapaxes(top, 1, 2))
 

@@ -1,32 +1,44 @@
 """Online linear SVM with the curiosity band, in the dual with w kept explicitly: nothing n x n.
 
 Model. f(x) = w.z + b on the selected, scaled features z of a sample, trained on labels s = +-1
-(s = 2y - 1, y = 1 traversable) for the objective of scikit-learn's `LinearSVC(loss="hinge", C=C)`:
-1/2 (|w|^2 + b^2) + C sum_i max(0, 1 - s_i f(x_i)). The bias is regularised like a weight on a constant
-feature 1 (liblinear's intercept_scaling = 1). |f(x)| = 1 is the margin, so tau is in margin units.
+(s = 2y - 1, y = 1 traversable) for the hinge-loss objective 1/2 |w|^2 + C sum_i max(0, 1 - s_i f(x_i))
+with one of two biases (`SVMConfig.bias`, `DUALS`):
+  "free" (default): b unregularised, as LASVM (which the paper used), libsvm and scikit-learn's
+      `SVC(kernel="linear")`. The dual keeps sum_i alpha_i s_i = 0 and moves pairs of slots (LASVM's
+      direction search, the exact clipped step along beta_i += lam, beta_j -= lam, beta = alpha s); b
+      lies between the extremes of the gradient g = s - F over the slots that may rise and fall (their
+      midpoint). It moves to the class balance whatever the features' offset: under the equality
+      constraint the dual does not change when a constant is added to every feature.
+  "regularised": b penalised like a weight on a constant feature 1 (1/2 (|w|^2 + b^2), liblinear's
+      intercept_scaling = 1, `LinearSVC(loss="hinge")`); single-coordinate steps (Hsieh et al. 2008),
+      b = sum alpha s. With |z|^2 in the thousands its threshold barely moves off 0 (docs/design.md).
+|f(x)| = 1 is the margin, so tau is in margin units.
 
 Dual, over the labelled samples only. The state holds w (m,), b and L slots, one per labelled sample
-in the order labelled: its dual variable 0 <= alpha <= C, label, decision value F, features Z (L, m) and
-the kernel K = Z Z^T + 1 (L, L) among them; w = sum alpha s z, b = sum alpha s. A coordinate step on
-slot i (Hsieh et al. 2008, the dual solver of LinearSVC) sets alpha_i <- clip(alpha_i - (s_i F_i - 1) /
-K_ii, 0, C), the exact optimum along i, and moves w (O(m)) and F (O(L), one row of K).
+in the order labelled: its dual variable 0 <= alpha <= C, label, F = sum_j alpha_j s_j K_ij, features
+Z (L, m) and the kernel K = Z Z^T + 1 (L, L) among them (the +1 is the regularised bias's feature; it
+cancels in the free dual). A step moves alpha and F (one or two rows of K, O(L)); w = Z^T (alpha s)
+and b are recomputed once per label (O(L m), no rounding carried along).
+
+Convergence is measured: `violation` is the KKT violation of a model on its labelled samples, in
+margin units (free: max g over the slots that may rise minus min g over those that may fall, libsvm's
+stopping gap; regularised: max |projected gradient|); 0 at the optimum. Every checkpoint's is kept
+(`StreamResult.violation`) and written to results.csv.
 
 Cost per run, n candidates, m features, L = max(n_bootstrap, last checkpoint) slots: memory
 O(L (m + L)) plus one flag per candidate for LASVM's draws; time O(m) per candidate read (f = w.z + b,
-computed when it arrives), O(L m) per labelled sample (its row of K), O(L + m) per coordinate step. The
-pool's features are read where they lie (`Pool`: one (N, d) array shared by every run), never copied.
+computed when it arrives), O(L m) per labelled sample (its row of K, w), O(L) per step. The pool's
+features are read where they lie (`Pool`: one (N, d) array shared by every run), never copied.
 Learning stops once the last checkpoint's interaction is learnt: later steps change no reported model.
 
-Bootstrap: greedy coordinate steps on the bootstrap samples (the one with the largest gain
-PG_i^2 / K_ii, PG the projected dual gradient) until max |PG| < tol: trained to convergence.
-
-Online rule (LASVM's PROCESS then REPROCESS, Bordes et al. 2005, for this bias-regularised dual): at
-each interaction the new sample joins the labelled set with alpha = 0 and takes one coordinate step,
-then `reprocess` greedy coordinate steps go to the labelled samples that violate the optimality
-conditions most. With more features than labelled samples (the paper's regime: 2,500 selected
-features, <= 500 labels) it ends on the batch SVM's training accuracy; on low-dimensional noisy data it
-trails it by a few points (tests/test_learner.py). optax does not fit here: its transforms are primal
-gradient steps, and plain online SGD on the primal stays several accuracy points behind the batch SVM.
+Bootstrap: steps on the bootstrap samples until the violation < tol (at most bootstrap_steps).
+Online rule (LASVM's PROCESS then REPROCESS, Bordes et al. 2005): at each interaction the new sample
+joins the labelled set with alpha = 0 and takes one step (free: with its most violating partner), then
+REPROCESS steps go to the most violating slots until the violation < tol, at most `reprocess` of them
+(`finish` at a checkpoint's interaction: the scored models are finished to tol, LASVM's finishing step,
+and the stream goes on from them).
+optax does not fit here: its transforms are primal gradient steps, and plain online SGD on the primal
+stays several accuracy points behind the batch SVM.
 
 Selection rules (each consumes candidates of the ordering):
   CURIOUS: the next candidate of the ordering; interact if |f(x)| < tau (tau = inf: always; 0: never).
@@ -47,8 +59,12 @@ import jax.numpy as jnp
 import numpy as np
 
 CURIOUS, RANDOM, LASVM = 0, 1, 2
+BIASES = ("free", "regularised")
 RULES = {"curious": CURIOUS, "random": RANDOM, "lasvm": LASVM}
 _HI = jax.lax.Precision.HIGHEST
+# The solvers stop at half the tolerance: F is updated step by step in float32, and the violation of the
+# model as kept (F recomputed from alpha) must still be within tol.
+_TARGET = 0.5
 
 
 @jax.tree_util.register_dataclass
@@ -123,12 +139,15 @@ class SVMState:
 
 @dataclasses.dataclass(frozen=True)
 class SVMConfig:
-    """C: hinge-loss weight (LinearSVC's C). reprocess: greedy steps after each interaction.
-    tol: bootstrap stops when every |projected dual gradient| < tol (margin units).
+    """C: hinge-loss weight. bias: "free" or "regularised" (`DUALS`). reprocess: at most this many
+    REPROCESS steps after each interaction; finish: at most this many after a checkpoint's (a scored
+    model). tol: the bootstrap and REPROCESS stop once the KKT violation < tol (margin units).
     bootstrap_steps: cap on bootstrap coordinate steps. lasvm_candidates: candidates per LASVM pick."""
 
     C: float = 1.0
-    reprocess: int = 4
+    bias: str = "free"
+    reprocess: int = 20
+    finish: int = 5000
     tol: float = 1e-3
     bootstrap_steps: int = 5000
     lasvm_candidates: int = 50
@@ -139,13 +158,15 @@ class SVMConfig:
 class StreamResult:
     """R runs over the stream, Q checkpoints each (leading axis R).
 
-    snapshots: (R, Q, L) alpha at each checkpoint (rebuilt from the logged coordinate changes: the
-    running alpha up to float rounding). reached: (R, Q) bool the checkpoint's interaction happened
+    snapshots: (R, Q, L) alpha at each checkpoint; bias: (R, Q) its b; violation: (R, Q) its KKT
+    violation on the samples labelled by then (margin units, `violation`). reached: (R, Q) bool the checkpoint's interaction happened
     (else the snapshot is the final model). consumed: (R, Q) int32 candidates used by then, bootstrap
     included (final count if not reached). interactions, candidates: (R,) int32 totals when learning
     stopped (the last checkpoint learnt, or the pool used up). final: the state then."""
 
     snapshots: jax.Array
+    bias: jax.Array
+    violation: jax.Array
     reached: jax.Array
     consumed: jax.Array
     interactions: jax.Array
@@ -156,7 +177,7 @@ class StreamResult:
 def weights(res: StreamResult) -> tuple[jax.Array, jax.Array]:
     """The checkpoints' primal models: w (R, Q, m) and b (R, Q); f(x) = z.w + b."""
     sa = res.snapshots * res.final.s[:, None, :]
-    return jnp.einsum("rql,rlm->rqm", sa, res.final.Z, precision=_HI), sa.sum(-1)
+    return jnp.einsum("rql,rlm->rqm", sa, res.final.Z, precision=_HI), res.bias
 
 
 def slots_for(checkpoints: tuple[int, ...], n_bootstrap: int, n: int) -> int:
@@ -165,20 +186,15 @@ def slots_for(checkpoints: tuple[int, ...], n_bootstrap: int, n: int) -> int:
 
 
 # ----------------------------------------------------------------------------------------------
-# One run's steps, straight-line code (vmapped over runs; the loops around them run all runs at once).
+# The two duals, as small objects chosen once by SVMConfig.bias. Both keep alpha in [0, C] and
+# F_i = sum_j alpha_j s_j K_ij (K with its +1: the decision value under the regularised bias; under the
+# free bias sum alpha s = 0, so F_i = w.z_i). `violation` is the KKT violation of the labelled slots in
+# margin units, `bias` the model's b, `first` the PROCESS step of a new slot l, `step` one REPROCESS
+# step; the steps return (alpha, F) and the two slots they moved with their alpha changes.
 
 def _delta(a, s, F, k, C):
     """alpha_i's change in the exact coordinate step: clip(a - (s F - 1) / K_ii, 0, C) - a."""
     return jnp.clip(a - (s * F - 1.0) / k, 0.0, C) - a
-
-
-def _coordinate_step(state: SVMState, C: float, i: jax.Array, on: jax.Array) -> tuple[SVMState, jax.Array]:
-    """The state after the step on slot i (no change where `on` is False), and alpha_i's change."""
-    si = state.s[i]
-    delta = jnp.where(on, _delta(state.alpha[i], si, state.F[i], state.K[i, i], C), 0.0)
-    ds = delta * si
-    return dataclasses.replace(state, alpha=state.alpha.at[i].add(delta), F=state.F + ds * state.K[i],
-                               w=state.w + ds * state.Z[i], b=state.b + ds), delta
 
 
 def _projected_gradient(alpha, s, F, used, C):
@@ -202,64 +218,164 @@ def _argmax(x: jax.Array) -> jax.Array:
     return j * block + jnp.argmax(xb[j])
 
 
-def _greedy_step(state: SVMState, C: float, on: jax.Array) -> tuple[SVMState, jax.Array, jax.Array]:
+def _coordinate(alpha, F, K, i, s, C):
+    """The coordinate step on slot i (regularised bias): (alpha, F, (i, i), (delta, 0))."""
+    delta = _delta(alpha[i], s[i], F[i], K[i, i], C)
+    return alpha.at[i].add(delta), F + (delta * s[i]) * K[i], jnp.stack([i, i]), jnp.stack([delta, 0.0])
+
+
+def _reg_violation(alpha, s, F, used, C):
+    return jnp.max(jnp.abs(_projected_gradient(alpha, s, F, used, C)))
+
+
+def _reg_bias(alpha, s, F, used, C):
+    return jnp.sum(alpha * s)
+
+
+def _reg_step(alpha, s, F, K, used, C):
+    pg = _projected_gradient(alpha, s, F, used, C)
+    return _coordinate(alpha, F, K, _argmax(pg * pg / jnp.diagonal(K)), s, C)
+
+
+def _reg_first(alpha, s, F, K, used, l, C):
+    return _coordinate(alpha, F, K, l, s, C)
+
+
+def _extremes(alpha, s, F, used, C):
+    """LASVM's gradient g = s - F, and the extremes that bound b: max g over the slots whose beta =
+    alpha s may rise (g_up, index i) and min g over those whose beta may fall (g_low, index j); -inf /
+    +inf where the set is empty."""
+    g = s - F
+    pos = s > 0
+    up = used & jnp.where(pos, alpha < C, alpha > 0)
+    low = used & jnp.where(pos, alpha > 0, alpha < C)
+    g_up, g_low = jnp.where(up, g, -jnp.inf), jnp.where(low, g, jnp.inf)
+    i, j = _argmax(g_up), _argmax(-g_low)
+    return g, g_up[i], i, g_low[j], j
+
+
+def _free_violation(alpha, s, F, used, C):
+    _, hi, _, lo, _ = _extremes(alpha, s, F, used, C)
+    return jnp.where(jnp.isfinite(hi) & jnp.isfinite(lo), jnp.maximum(hi - lo, 0.0), 0.0)
+
+
+def _free_bias(alpha, s, F, used, C):
+    """b between the extremes (their midpoint, as LASVM; the finite one when the other set is empty)."""
+    _, hi, _, lo, _ = _extremes(alpha, s, F, used, C)
+    return jnp.where(jnp.isfinite(hi), jnp.where(jnp.isfinite(lo), 0.5 * (hi + lo), hi),
+                     jnp.where(jnp.isfinite(lo), lo, 0.0))
+
+
+def _pair(alpha, s, F, K, g, i, j, C):
+    """The exact step beta_i += lam, beta_j -= lam (LASVM's direction search; sum beta stays 0), lam
+    clipped to the box; (alpha, F, (i, j), alpha changes). No step when i == j or g_i <= g_j."""
+    curv = jnp.maximum(K[i, i] + K[j, j] - 2.0 * K[i, j], 1e-12)
+    room_i = jnp.where(s[i] > 0, C - alpha[i], alpha[i])
+    room_j = jnp.where(s[j] > 0, alpha[j], C - alpha[j])
+    lam = jnp.clip((g[i] - g[j]) / curv, 0.0, jnp.minimum(room_i, room_j))
+    lam = jnp.where(i == j, 0.0, lam)
+    # a step that fills a box lands exactly on its bound, so that the sets of `_extremes` stay exact
+    new_i = jnp.where(lam >= room_i, jnp.where(s[i] > 0, C, 0.0), alpha[i] + lam * s[i])
+    new_j = jnp.where(lam >= room_j, jnp.where(s[j] > 0, 0.0, C), alpha[j] - lam * s[j])
+    new_i, new_j = jnp.where(lam > 0, new_i, alpha[i]), jnp.where(lam > 0, new_j, alpha[j])
+    d_i, d_j = new_i - alpha[i], new_j - alpha[j]
+    alpha = alpha.at[i].set(new_i).at[j].set(new_j)
+    return alpha, F + lam * (K[i] - K[j]), jnp.stack([i, j]), jnp.stack([d_i, d_j])
+
+
+def _free_step(alpha, s, F, K, used, C):
+    """REPROCESS: the most violating i that may rise, and the partner j that may fall with the largest
+    second-order gain (g_i - g_j)^2 / curvature (libsvm's WSS 2, Fan, Chen & Lin 2005): far fewer steps
+    to tol than the maximal violating pair once many slots are free."""
+    g, _, i, _, _ = _extremes(alpha, s, F, used, C)
+    pos = s > 0
+    low = used & jnp.where(pos, alpha > 0, alpha < C)
+    gain = g[i] - g
+    curv = jnp.maximum(K[i, i] + jnp.diagonal(K) - 2.0 * K[i], 1e-12)
+    j = _argmax(jnp.where(low & (gain > 0), gain * gain / curv, -1.0))
+    return _pair(alpha, s, F, K, g, i, j, C)
+
+
+def _free_first(alpha, s, F, K, used, l, C):
+    """PROCESS: the new slot l with its most violating partner (a positive rises, a negative falls)."""
+    g, _, i, _, j = _extremes(alpha, s, F, used, C)
+    pos = s[l] > 0
+    return _pair(alpha, s, F, K, g, jnp.where(pos, l, i), jnp.where(pos, j, l), C)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Dual:
+    violation: object
+    bias: object
+    first: object
+    step: object
+
+
+DUALS = {"free": _Dual(_free_violation, _free_bias, _free_first, _free_step),
+         "regularised": _Dual(_reg_violation, _reg_bias, _reg_first, _reg_step)}
+
+
+# ----------------------------------------------------------------------------------------------
+# One run's steps, straight-line code (vmapped over runs; the loops around them run all runs at once).
+
+def _refresh(state: SVMState, dual: _Dual, C: float) -> SVMState:
+    """w = Z^T (alpha s) and F = K (alpha s) from alpha (no rounding carried from step to step), and b
+    by the dual's rule."""
     used = jnp.arange(state.alpha.shape[0]) < state.count
-    pg = _projected_gradient(state.alpha, state.s, state.F, used, C)
-    i = _argmax(pg * pg / jnp.diagonal(state.K))
-    state, delta = _coordinate_step(state, C, i, on)
-    return state, i, delta
+    sa = state.alpha * state.s
+    F = jnp.where(used, jnp.dot(state.K, sa, precision=_HI), 0.0)
+    return dataclasses.replace(state, w=jnp.dot(sa, state.Z, precision=_HI), F=F,
+                               b=dual.bias(state.alpha, state.s, F, used, C))
 
 
-def _label(state: SVMState, z, f, sign, p, on, C: float, reprocess: int):
-    """The candidate (features z (m,), decision f, label sign, stream position p) joins slot `count`
-    (where `on`), then PROCESS and REPROCESS steps. Returns the state, the slots stepped and their
-    alpha changes ((1 + reprocess,) each)."""
+def _admit(state: SVMState, z, sign, p, on) -> tuple[SVMState, jax.Array]:
+    """The candidate (features z (m,), label sign, stream position p) joins slot `count` where `on`,
+    alpha 0; its F from its kernel row. Returns the state and the slot."""
     l = jnp.minimum(state.count, state.alpha.shape[0] - 1)
     Z = state.Z.at[l].set(jnp.where(on, z, state.Z[l]))
     row = jnp.dot(Z, z, precision=_HI) + 1.0
     row = jnp.where(on, row, state.K[l])
+    F_l = jnp.dot(state.alpha * state.s, row, precision=_HI)
     state = dataclasses.replace(
         state, Z=Z, K=state.K.at[l].set(row).at[:, l].set(row),
-        s=state.s.at[l].set(jnp.where(on, sign, state.s[l])), F=state.F.at[l].set(jnp.where(on, f, state.F[l])),
+        s=state.s.at[l].set(jnp.where(on, sign, state.s[l])), F=state.F.at[l].set(jnp.where(on, F_l, state.F[l])),
         pos=state.pos.at[l].set(jnp.where(on, p, state.pos[l])), count=state.count + on)
-    state, delta = _coordinate_step(state, C, l, on)
-    changed, deltas = [l], [delta]
-    for _ in range(reprocess):
-        state, i, delta = _greedy_step(state, C, on)
-        changed.append(i)
-        deltas.append(delta)
-    return state, jnp.stack(changed), jnp.stack(deltas)
+    return state, l
 
 
 def bootstrap(pool: Pool, lane: Lane, n_bootstrap: jax.Array, slots: int, cfg: SVMConfig) -> SVMState:
-    """Train to convergence on stream positions 0..n_bootstrap-1 of the lane's ordering; a state of
-    `slots` slots (L >= n_bootstrap). Vmappable over lanes and n_bootstrap."""
+    """Train to convergence on stream positions 0..n_bootstrap-1 of the lane's ordering (the dual's
+    violation < tol, at most bootstrap_steps steps); a state of `slots` slots (L >= n_bootstrap).
+    Vmappable over lanes and n_bootstrap."""
+    dual = DUALS[cfg.bias]
     at = jnp.arange(slots)
     used = at < n_bootstrap
     p = jnp.where(used, at, 0)
     Z = jax.vmap(lambda q: lane.features(pool, q))(p) * used[:, None]
     s = jnp.where(used, jax.vmap(lambda q: lane.sign(pool, q))(p), 0.0)
     K = jnp.dot(Z, Z.T, precision=_HI) + 1.0
-    diag = jnp.diagonal(K)
 
     # The loop carries only alpha and F (O(L)): under vmap a while_loop selects its whole carry per step.
     def violated(carry):
         alpha, F, step = carry
-        pg = _projected_gradient(alpha, s, F, used, cfg.C)
-        return (jnp.max(jnp.abs(pg)) >= cfg.tol) & (step < cfg.bootstrap_steps)
+        return (dual.violation(alpha, s, F, used, cfg.C) >= _TARGET * cfg.tol) & (step < cfg.bootstrap_steps)
 
     def body(carry):
         alpha, F, step = carry
-        pg = _projected_gradient(alpha, s, F, used, cfg.C)
-        i = _argmax(pg * pg / diag)
-        delta = _delta(alpha[i], s[i], F[i], diag[i], cfg.C)
-        return alpha.at[i].add(delta), F + (delta * s[i]) * K[i], step + 1
+        alpha, F, _, _ = dual.step(alpha, s, F, K, used, cfg.C)
+        return alpha, F, step + 1
 
     zero = jnp.zeros(slots, jnp.float32)
     alpha, F, _ = jax.lax.while_loop(violated, body, (zero, zero, jnp.int32(0)))
-    sa = alpha * s
-    return SVMState(w=jnp.dot(sa, Z, precision=_HI), b=sa.sum(), alpha=alpha, s=s, F=F, Z=Z, K=K,
-                    pos=at.astype(jnp.int32), count=jnp.asarray(n_bootstrap, jnp.int32))
+    state = SVMState(w=jnp.zeros(Z.shape[1], jnp.float32), b=jnp.float32(0), alpha=alpha, s=s, F=F, Z=Z, K=K,
+                     pos=at.astype(jnp.int32), count=jnp.asarray(n_bootstrap, jnp.int32))
+    return _refresh(state, dual, cfg.C)
+
+
+def violation(state: SVMState, cfg: SVMConfig) -> jax.Array:
+    """() the KKT violation of the state's model on its labelled slots (margin units; `DUALS`)."""
+    used = jnp.arange(state.alpha.shape[0]) < state.count
+    return DUALS[cfg.bias].violation(state.alpha, state.s, state.F, used, cfg.C)
 
 
 def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: jax.Array, key: jax.Array,
@@ -275,7 +391,9 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
     own updates row by row) rather than under vmap, whose while_loop would select the whole carry,
     O(R L m), at every step."""
     n, (R, L) = pool.n, boot.alpha.shape
+    dual = DUALS[cfg.bias]
     ckpt = jnp.asarray(checkpoints, jnp.int32)
+    n_q = len(checkpoints)
     top = min(max(checkpoints), L)
     nb = boot.count
     rule = np.asarray(rule, np.int32)
@@ -284,8 +402,13 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
     curious = jnp.asarray(rule[ordered] == CURIOUS)
     look = jax.vmap(Lane.features, in_axes=(0, None, 0))
     sign = jax.vmap(Lane.sign, in_axes=(0, None, 0))
-    label = jax.vmap(functools.partial(_label, C=cfg.C, reprocess=cfg.reprocess))
+    admit = jax.vmap(_admit)
+    first = jax.vmap(functools.partial(dual.first, C=cfg.C))
+    step = jax.vmap(functools.partial(dual.step, C=cfg.C))
+    viol = jax.vmap(functools.partial(dual.violation, C=cfg.C))
+    refresh = jax.vmap(lambda st: _refresh(st, dual, cfg.C))
     part = lambda tree, rows: jax.tree.map(lambda x: x[rows], tree)   # noqa: E731
+    rows_r = jnp.arange(R)
     m = boot.w.shape[1]
 
     lanes_o, tau_o = part(lanes, ordered), tau[ordered]
@@ -300,7 +423,7 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
             Zq = jax.vmap(lambda q: lane.features(pool, q))(picks)
             fq = jnp.dot(Zq, w, precision=_HI) + b
             j = jnp.argmin(jnp.abs(fq))
-            return picks[j], Zq[j], fq[j], n_free > 0
+            return picks[j], Zq[j], n_free > 0
         return jax.vmap(one)(lanes, w, b, used, keys)
 
     def read(state, c):
@@ -313,7 +436,7 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
         hit = on & (~curious | (jnp.abs(fq) < tau_o))
         p = jnp.where(on & ~hit, p + 1, p)
         ended = on & ~hit & (p >= n)
-        return dict(c, p=p, wait=wait | hit, z=jnp.where(hit[:, None], zq, c["z"]), f=jnp.where(hit, fq, c["f"]),
+        return dict(c, p=p, wait=wait | hit, z=jnp.where(hit[:, None], zq, c["z"]),
                     done=done.at[ordered].set(done[ordered] | ended),
                     n_used=c["n_used"].at[ordered].set(jnp.where(ended, n, c["n_used"][ordered])))
 
@@ -327,34 +450,59 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
             reading = jnp.any(live[ordered] & ~c["wait"])
         return ~reading | (jnp.any(waiting) & (2 * jnp.sum(waiting) >= jnp.sum(live)))
 
+    def solve(state, on):
+        """PROCESS the new slot, then REPROCESS steps until the violation < tol, at most cfg.reprocess
+        (cfg.finish where the interaction is a checkpoint's), for the runs `on`; then w and b from alpha."""
+        used = jnp.arange(L)[None] < state.count[:, None]
+        budget = jnp.where(jnp.isin(state.count, ckpt), max(cfg.finish, cfg.reprocess), cfg.reprocess)
+        alpha, F, _, _ = first(state.alpha, state.s, state.F, state.K, used, state.count - 1)
+        alpha, F = jnp.where(on[:, None], alpha, state.alpha), jnp.where(on[:, None], F, state.F)
+
+        def need(carry):
+            alpha, F, k = carry
+            return on & (viol(alpha, state.s, F, used) >= _TARGET * cfg.tol) & (k < budget)
+
+        def body(carry):
+            alpha, F, k = carry
+            go = need(carry)
+            a2, F2, _, _ = step(alpha, state.s, F, state.K, used)
+            return jnp.where(go[:, None], a2, alpha), jnp.where(go[:, None], F2, F), k + go
+
+        alpha, F, _ = jax.lax.while_loop(lambda c: jnp.any(need(c)), body, (alpha, F, jnp.zeros(R, jnp.int32)))
+        new = refresh(dataclasses.replace(state, alpha=alpha, F=F))
+        return jax.tree.map(lambda a, b: jnp.where(on.reshape((R,) + (1,) * (a.ndim - 1)), a, b), new, state)
+
     def learn(c):
         """Every waiting run labels its candidate (LASVM's pick theirs now), in one batched step."""
         state, done = c["state"], c["done"]
-        z, f = jnp.zeros((R, m), jnp.float32), jnp.zeros(R, jnp.float32)
-        p, on, n_used = jnp.zeros(R, jnp.int32), jnp.zeros(R, bool), c["n_used"]
+        z, p, on, n_used = jnp.zeros((R, m), jnp.float32), jnp.zeros(R, jnp.int32), jnp.zeros(R, bool), c["n_used"]
         if ordered.size:
-            z, f, p = z.at[ordered].set(c["z"]), f.at[ordered].set(c["f"]), p.at[ordered].set(c["p"])
+            z, p = z.at[ordered].set(c["z"]), p.at[ordered].set(c["p"])
             on = on.at[ordered].set(c["wait"])
             n_used = n_used.at[ordered].set(jnp.where(c["wait"], c["p"] + 1, n_used[ordered]))
         if active.size:
             live = ~done[active]
             # a run's t-th draw from its own key: independent of when the other runs label
             keys = jax.vmap(jax.random.fold_in)(key[active], state.count[active] - nb[active])
-            q, zq, fq, ok = pick(state.w[active], state.b[active], part(lanes, active), c["used"], keys)
+            q, zq, ok = pick(state.w[active], state.b[active], part(lanes, active), c["used"], keys)
             take = live & ok
-            z, f, p = z.at[active].set(zq), f.at[active].set(fq), p.at[active].set(q)
+            z, p = z.at[active].set(zq), p.at[active].set(q)
             on = on.at[active].set(take)
             n_used = n_used.at[active].add(take)
             done = done.at[active].set(done[active] | (live & ~ok))
             rows = jnp.arange(active.size)
             c = dict(c, used=c["used"].at[rows, q].set(c["used"][rows, q] | take))
-        slot = jnp.minimum(state.count, L - 1)
-        state, changed, deltas = label(state, z, f, sign(lanes, pool, jnp.minimum(p, n - 1)), p, on)
-        r = jnp.arange(R)
-        log = dict(changed=c["changed"].at[r, slot].set(jnp.where(on[:, None], changed, c["changed"][r, slot])),
-                   deltas=c["deltas"].at[r, slot].set(jnp.where(on[:, None], deltas, c["deltas"][r, slot])),
-                   consumed_at=c["consumed_at"].at[r, slot].set(jnp.where(on, n_used, c["consumed_at"][r, slot])))
-        c = dict(c, **log, state=state, n_used=n_used, done=done | (state.count >= top))
+        state, slot = admit(state, z, sign(lanes, pool, jnp.minimum(p, n - 1)), p, on)
+        state = solve(state, on)
+        # the model of a checkpoint's interaction, kept as it is learnt
+        q = jnp.minimum(jnp.searchsorted(ckpt, state.count), n_q - 1)
+        hit = on & (ckpt[q] == state.count)
+        v = viol(state.alpha, state.s, state.F, jnp.arange(L)[None] < state.count[:, None])
+        c = dict(c, snaps=c["snaps"].at[rows_r, q].set(jnp.where(hit[:, None], state.alpha, c["snaps"][rows_r, q])),
+                 bias=c["bias"].at[rows_r, q].set(jnp.where(hit, state.b, c["bias"][rows_r, q])),
+                 violation=c["violation"].at[rows_r, q].set(jnp.where(hit, v, c["violation"][rows_r, q])),
+                 consumed_at=c["consumed_at"].at[rows_r, slot].set(jnp.where(on, n_used, c["consumed_at"][rows_r, slot])),
+                 state=state, n_used=n_used, done=done | (state.count >= top))
         if ordered.size:   # a run whose ordering ends with its candidate ends with it
             q = jnp.where(c["wait"], c["p"] + 1, c["p"])
             c = dict(c, p=q, wait=jnp.zeros_like(c["wait"]), done=c["done"].at[ordered].set(c["done"][ordered] | (q >= n)))
@@ -366,7 +514,7 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
     # Runs do not wait on each other to read: each reads on while its candidate is unlabelled (the inner
     # loop, whose carry holds no slots), and the labelling, the costly step batched over all runs, comes
     # once `ready`. A run's own sequence of steps does not depend on the others.
-    keys_read = ("done", "n_used", "p", "wait", "z", "f")
+    keys_read = ("done", "n_used", "p", "wait", "z")
 
     def body(c):
         if ordered.size:
@@ -375,27 +523,24 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
             c = dict(c, **sub)
         return learn(c)
 
-    init = dict(state=boot, n_used=nb, done=nb >= top,
-                changed=jnp.zeros((R, L, 1 + cfg.reprocess), jnp.int32),
-                deltas=jnp.zeros((R, L, 1 + cfg.reprocess), jnp.float32), consumed_at=jnp.zeros((R, L), jnp.int32))
+    boot_violation = viol(boot.alpha, boot.s, boot.F, jnp.arange(L)[None] < nb[:, None])
+    init = dict(state=boot, n_used=nb, done=nb >= top, consumed_at=jnp.zeros((R, L), jnp.int32),
+                snaps=jnp.broadcast_to(boot.alpha[:, None], (R, n_q, L)),
+                bias=jnp.broadcast_to(boot.b[:, None], (R, n_q)),
+                violation=jnp.broadcast_to(boot_violation[:, None], (R, n_q)))
     if ordered.size:
-        init.update(p=nb[ordered], wait=jnp.zeros(ordered.size, bool), z=jnp.zeros((ordered.size, m), jnp.float32),
-                    f=jnp.zeros(ordered.size, jnp.float32))
+        init.update(p=nb[ordered], wait=jnp.zeros(ordered.size, bool), z=jnp.zeros((ordered.size, m), jnp.float32))
     if active.size:
         init["used"] = jnp.arange(n)[None] < nb[active][:, None]
     out = jax.lax.while_loop(going, body, init)
     final, count = out["state"], out["state"].count
-    # Slot l's changes (the interaction that made count l + 1) go to the first checkpoint at or after
-    # l + 1 (Q: none); the snapshots are the bootstrap alpha plus their cumulative sum.
-    n_q = len(checkpoints)
-    first_q = jnp.searchsorted(ckpt, jnp.arange(L) + 1)                          # (L,) in 0..Q
-    inc = jax.vmap(lambda ch, de: jnp.zeros((n_q + 1, L), jnp.float32).at[first_q[:, None], ch].add(de))(
-        out["changed"], out["deltas"])
-    snaps = boot.alpha[:, None] + jnp.cumsum(inc[:, :n_q], axis=1)
+    final_violation = viol(final.alpha, final.s, final.F, jnp.arange(L)[None] < count[:, None])
     reached = ckpt[None] <= count[:, None]
     at_ckpt = jnp.take_along_axis(out["consumed_at"], jnp.clip(ckpt - 1, 0, L - 1)[None].repeat(R, 0), axis=1)
     consumed = jnp.where(ckpt[None] <= nb[:, None], nb[:, None], at_ckpt)
-    return StreamResult(snapshots=jnp.where(reached[..., None], snaps, final.alpha[:, None]), reached=reached,
+    return StreamResult(snapshots=jnp.where(reached[..., None], out["snaps"], final.alpha[:, None]),
+                        bias=jnp.where(reached, out["bias"], final.b[:, None]),
+                        violation=jnp.where(reached, out["violation"], final_violation[:, None]), reached=reached,
                         consumed=jnp.where(reached, consumed, out["n_used"][:, None]), interactions=count,
                         candidates=out["n_used"], final=final)
 
@@ -421,6 +566,4 @@ def _fit_online(X, y, n_bootstrap, tau, rule, key, checkpoints, cfg):
     one = lambda x: jnp.asarray(x)[None]   # noqa: E731
     res = stream(pool, jax.tree.map(one, lane), jax.tree.map(one, boot), (rule,), one(tau), key[None],
                  checkpoints, cfg)
-    final = jax.tree.map(lambda x: x[0], res.final)
-    sa = final.alpha * final.s
-    return jnp.dot(sa, final.Z, precision=_HI), sa.sum(), res
+    return res.final.w[0], res.final.b[0], res

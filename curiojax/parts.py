@@ -49,7 +49,7 @@ def grid_spec(run_hash: str, actions: tuple[int, ...], orderings: int, cells: in
     score = dict(kinds="f", low=0.0, high=1.0)
     return PartSpec(run_hash, tuple(actions), dict(
         accuracy=Field(q, **score), balanced_accuracy=Field(q, **score, nan=True), auc=Field(q, **score, nan=True),
-        reached=Field(q, "b"), consumed=Field(q, "i", 0, n), interactions=Field(s, "i", 0, n),
+        violation=Field(q, "f", 0.0), reached=Field(q, "b"), consumed=Field(q, "i", 0, n), interactions=Field(s, "i", 0, n),
         candidates=Field(s, "i", 0, n), selected=Field((a, orderings, sizes, m), "i", 0, d - 1),
         seconds=Field((), "f", 0.0)))
 
@@ -61,6 +61,7 @@ def ceiling_spec(run_hash: str, actions: tuple[int, ...], m: int, n_test: int) -
     return PartSpec(run_hash, tuple(actions), dict(
         accuracy=Field((a,), **score), balanced_accuracy=Field((a,), **score, nan=True),
         auc=Field((a,), **score, nan=True), train_accuracy=Field((a,), **score), converged=Field((a,), "b"),
+        gap=Field((a,), "f", 0.0), passes=Field((a,), "i", 0),
         features=Field((), "i", m, m), decision=Field((a, n_test), "f"), seconds=Field((), "f", 0.0)))
 
 

@@ -32,13 +32,15 @@ METRICS = ("accuracy", "balanced_accuracy", "auc")   # the score columns of resu
 METRIC_NAMES = {"accuracy": "accuracy", "balanced_accuracy": "balanced accuracy", "auc": "ROC AUC"}
 FIG5_TAU = 0.5       # the paper's Fig. 5 varies n_bootstrap at this tau
 FIG6_NB = 50         # and Fig. 6 varies tau at this n_bootstrap
+DEFAULT_TOL = 1e-3   # [learn] tol where config.json does not say
 
 
 class Table:
     """A long table pivoted to arrays. cells: sorted `grid.Cell`s; actions, orderings, at:
     the sorted values of those columns ('at' = checkpoint or interactions). scores: {metric: (C, A, O, Q)}
     of the METRICS the file has (NaN where undefined); acc: scores[metric], the one figures and tables
-    show; used: (C, A, O, Q) candidates used (NaN where the file has no such column); reached: (C, A, O, Q)."""
+    show; used: (C, A, O, Q) candidates used (NaN where the file has no such column); reached: (C, A, O, Q);
+    violation: (C, A, O, Q) the models' KKT violations (NaN where the file has no such column)."""
 
     def __init__(self, path: Path, at: str, metric: str = "accuracy"):
         with open(path, newline="") as f:
@@ -61,6 +63,7 @@ class Table:
         shape = (len(self.cells), len(self.actions), len(self.orderings), len(self.at))
         self.scores = {m: np.full(shape, np.nan) for m in present}
         self.used, self.reached = np.full(shape, np.nan), np.zeros(shape, bool)
+        self.violation = np.full(shape, np.nan)
         for r in rows:
             i = (ci[key(r)], ai[int(r["action"])], oi[int(r["ordering"])], qi[int(r[at])])
             for m in present:
@@ -68,6 +71,8 @@ class Table:
             self.reached[i] = r["reached"] == "1"
             if "candidates_used" in r:
                 self.used[i] = float(r["candidates_used"])
+            if r.get("violation"):
+                self.violation[i] = float(r["violation"])
         self.metric, self.metric_name, self.acc = metric, METRIC_NAMES[metric], self.scores[metric]
 
     def pooled(self) -> np.ndarray:
@@ -240,6 +245,8 @@ def make_report(out_dir: str | Path, metric: str = "accuracy") -> list[Path]:
     write_text_atomic(out / "findings.json", json.dumps(
         {"alpha": findings.ALPHA, "margin": findings.MARGIN, "orderings": len(res.orderings),
          "actions": res.actions, "metrics": tested}, indent=1) + "\n")
+    tol = float((conf or {}).get("config", {}).get("learn", {}).get("tol", DEFAULT_TOL))
+    md.append(_convergence_md(res, tol))
     md.append(_findings_md(tested, len(res.orderings)))
 
     pooled = res.pooled()
@@ -264,13 +271,17 @@ def make_report(out_dir: str | Path, metric: str = "accuracy") -> list[Path]:
                              for i, c in enumerate(res.cells)]))
     if ceil:
         md.append("\n## Ceiling: batch linear SVM on all training candidates\n")
-        md.append("ReliefF on the whole pool picks the top-m features, and the learner's dual solver is run to "
-                  "convergence on every candidate (see `curiojax.sweep.batch_ceiling`).\n")
+        md.append("ReliefF on the whole pool picks the top-m features, and a batch solver of the learner's objective "
+                  "is run on every candidate until its KKT violation is within tol (see "
+                  "`curiojax.sweep.batch_ceiling`).\n")
         has_major = all("majority" in r for r in ceil)
+        has_viol = all("violation" in r for r in ceil)
         md.append(_md_table(["action", "test accuracy (%)", "train accuracy (%)", "features", "candidates", "converged"]
+                            + (["violation"] if has_viol else [])
                             + (["always the commoner label (%)"] if has_major else []),
                             [[r["action"], f"{100 * float(r['accuracy']):.1f}", f"{100 * float(r['train_accuracy']):.1f}",
-                              r["features"], r["candidates"], "yes" if r["converged"] == "1" else "no"]
+                              r["features"], r["candidates"], "yes" if r["converged"] == "1" else "**no**"]
+                             + ([r["violation"]] if has_viol else [])
                              + ([f"{100 * float(r['majority']):.1f}"] if has_major else []) for r in ceil]))
         md.append(f"\nMean over actions: {100 * np.mean([float(r['accuracy']) for r in ceil]):.1f}%"
                   + (f"; always answering the training pool's commoner label scores "
@@ -284,6 +295,28 @@ def make_report(out_dir: str | Path, metric: str = "accuracy") -> list[Path]:
     md += [f"- [{p.name}]({p.name})" for p in written]
     write_text_atomic(out / "report.md", "\n".join(md) + "\n")
     return written + [out / "report.md", out / "findings.json"]
+
+
+def _convergence_md(res: Table, tol: float) -> str:
+    """The convergence section of report.md: per cell, the share of its scored models whose KKT
+    violation is within tol, and the worst; cells with any model beyond it are flagged."""
+    if np.isnan(res.violation).all():
+        return ("## Convergence\n\nresults.csv has no `violation` column (a results folder of an older "
+                "version): whether the models converged is unknown.\n")
+    rows, flagged = [], []
+    for i, c in enumerate(res.cells):
+        v = res.violation[i]
+        ok = float(np.mean(v <= tol))
+        if ok < 1.0:
+            flagged.append(cell_label(c))
+        rows.append([cell_label(c), f"{100 * ok:.1f}", f"{np.nanmedian(v):.2g}", f"{np.nanmax(v):.2g}",
+                     "yes" if ok == 1.0 else "**no**"])
+    head = (f"## Convergence\n\nThe KKT violation of every scored model on the samples it had labelled (margin "
+            f"units, results.csv's `violation`), against the solver's tolerance {tol:g}: a model beyond it has "
+            f"not converged, and a verdict that rests on it measures the solver as well as the samples.\n")
+    note = (f"\n**Not converged**: {', '.join(flagged)}.\n" if flagged else
+            "\nEvery scored model converged.\n")
+    return "\n".join([head, _md_table(["cell", "models within tol (%)", "median", "max", "converged"], rows), note])
 
 
 def _findings_md(tested: dict, orderings: int) -> str:

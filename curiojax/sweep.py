@@ -51,10 +51,12 @@ from curiojax.progress import task as progress_task
 
 METRICS = ("accuracy", "balanced_accuracy", "auc")   # test scores of every model (`curiojax.scores`)
 RESULT_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "checkpoint") + METRICS + (
-    "candidates_used", "reached")
-CURVE_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "interactions") + METRICS + ("reached",)
-CEILING_COLUMNS = ("action",) + METRICS + ("train_accuracy", "features", "candidates", "converged", "majority")
-_PART_FIELDS = METRICS + ("reached", "consumed", "interactions", "candidates", "selected")
+    "violation", "candidates_used", "reached")
+CURVE_COLUMNS = ("action", "ordering", "rule", "tau", "n_bootstrap", "interactions") + METRICS + (
+    "violation", "reached")
+CEILING_COLUMNS = ("action",) + METRICS + ("train_accuracy", "features", "candidates", "converged", "violation",
+                                           "passes", "majority")
+_PART_FIELDS = METRICS + ("violation", "reached", "consumed", "interactions", "candidates", "selected")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -335,8 +337,9 @@ def tables(parts: dict[int, dict], cells, score_at: tuple[int, ...], checkpoints
 
     results: the `checkpoints`; curves: every scored interaction count (`GridConfig.score_at`).
     accuracy, balanced_accuracy, auc: test scores (fractions; auc empty when the test labels have one
-    class); candidates_used: candidates of the pool consumed, bootstrap included; reached: 1 when the
-    checkpoint's interaction happened (else the final model was scored)."""
+    class); violation: the model's KKT violation on the samples it had labelled (margin units; converged
+    at <= [learn] tol); candidates_used: candidates of the pool consumed, bootstrap included; reached: 1
+    when the checkpoint's interaction happened (else the final model was scored)."""
     q_of = {c: i for i, c in enumerate(score_at)}
     res, cur = io.StringIO(), io.StringIO()
     wr, wc = csv.writer(res, lineterminator="\n"), csv.writer(cur, lineterminator="\n")
@@ -344,22 +347,28 @@ def tables(parts: dict[int, dict], cells, score_at: tuple[int, ...], checkpoints
     wc.writerow(CURVE_COLUMNS)
     for a in sorted(parts):
         p = parts[a]
-        reached, consumed = p["reached"], p["consumed"]
+        reached, consumed, viol = p["reached"], p["consumed"], p["violation"]
         for o in range(reached.shape[0]):
             for ci, cell in enumerate(cells):
                 head = (a, o, cell.rule, format_tau(cell.tau), cell.n_bootstrap)
                 for c in checkpoints:
                     q = q_of[c]
                     wr.writerow(head + (c,) + tuple(_score(p[m][o, ci, q]) for m in METRICS)
-                                + (int(consumed[o, ci, q]), int(reached[o, ci, q])))
+                                + (_violation(viol[o, ci, q]), int(consumed[o, ci, q]), int(reached[o, ci, q])))
                 for c, q in q_of.items():
-                    wc.writerow(head + (c,) + tuple(_score(p[m][o, ci, q]) for m in METRICS) + (int(reached[o, ci, q]),))
+                    wc.writerow(head + (c,) + tuple(_score(p[m][o, ci, q]) for m in METRICS)
+                                + (_violation(viol[o, ci, q]), int(reached[o, ci, q])))
     return res.getvalue(), cur.getvalue()
 
 
 def _score(v) -> str:
     """A score as written in the tables: 6 decimals, empty when undefined (NaN)."""
     return "" if np.isnan(v) else f"{v:.6f}"
+
+
+def _violation(v) -> str:
+    """A KKT violation as written in the tables: 3 significant digits (margin units)."""
+    return f"{v:.3g}"
 
 
 def majority_rate(data: LearnData, actions: tuple[int, ...]) -> np.ndarray:
@@ -377,7 +386,7 @@ def ceiling_table(ceiling: dict, majority: np.ndarray, actions: tuple[int, ...],
     for i, a in enumerate(actions):
         w.writerow((a,) + tuple(_score(ceiling[m][i]) for m in METRICS) + (
             f"{ceiling['train_accuracy'][i]:.6f}", int(ceiling["features"]), n, int(ceiling["converged"][i]),
-            f"{majority[i]:.6f}"))
+            _violation(ceiling["gap"][i]), int(ceiling["passes"][i]), f"{majority[i]:.6f}"))
     return buf.getvalue()
 
 
@@ -390,13 +399,15 @@ def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm
 
     The same pipeline as one cell of the grid with n_bootstrap = n: ReliefF (k neighbours) on the whole
     pool picks the top-m features, scaled as the grid's `scaling` says ("bootstrap" and "pool": with the
-    pool's mean and std, the pool being this cell's bootstrap set), and LinearSVC's hinge objective with
-    C is solved by dual coordinate descent with shrinking (`batch_svm.fit`: max PG - min PG < svm.tol,
-    at most `passes` passes, [learn] ceiling_passes; `converged` says which). Two jitted stages,
-    `ceiling_features` then `ceiling_fit`. Memory O(n m) for the selected features; ReliefF on the
-    whole pool takes O(n^2 d) time (bounded memory): the ceiling's cost at large n.
+    pool's mean and std, the pool being this cell's bootstrap set), and the hinge objective with C and
+    svm.bias is solved by `batch_svm.SOLVERS[svm.bias]` ("free": SVC(kernel="linear")'s, by SMO
+    decomposition; "regularised": LinearSVC's, by dual coordinate descent) until its gap <= svm.tol or
+    after `passes` passes ([learn] ceiling_passes; outer iterations for "free"; `converged` says which).
+    Two jitted stages, `ceiling_features` then `ceiling_fit`. Memory O(n m) for the selected features;
+    ReliefF on the whole pool takes O(n^2 d) time (bounded memory): the ceiling's cost at large n.
     Returns arrays over the actions: accuracy, balanced_accuracy, auc, train_accuracy (float32,
-    fractions), converged (bool), decision (A, n_test) the test samples' decision values (margin units);
+    fractions), converged (bool), gap (the solver's KKT violation at the end, margin units), passes (int),
+    decision (A, n_test) the test samples' decision values (margin units);
     and features (m)."""
     idx = jnp.asarray(actions)
     tops = ceiling_features(data.X_train, data.y_train[idx], k, m)
@@ -407,14 +418,15 @@ def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm
                 balanced_accuracy=np.array([s["balanced_accuracy"] for s in other], np.float32),
                 auc=np.array([np.nan if s["auc"] is None else s["auc"] for s in other], np.float32),
                 train_accuracy=np.asarray(fit.train_accuracy), converged=np.asarray(fit.converged),
-                features=np.int64(m), decision=f)
+                gap=np.asarray(fit.gap, np.float32), passes=np.asarray(fit.passes, np.int64), features=np.int64(m),
+                decision=f)
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class CeilingFit:
     """`ceiling_fit`'s arrays over the actions A: accuracy, train_accuracy (A,) fractions; converged (A,)
-    bool; passes (A,) int32 made; gap (A,) max PG - min PG at the end (margin units); decision
+    bool; passes (A,) int32 made; gap (A,) the solver's KKT violation at the end (margin units); decision
     (A, n_test) the test samples' decision values."""
 
     accuracy: jax.Array
@@ -441,7 +453,7 @@ def ceiling_fit(X, Y, X_test, Y_test, tops, svm: learner.SVMConfig, scaling: str
     def one(top, y, y_test):
         off, sc = offset[top], scale[top]
         Z, Zt = (X[:, top] - off) / sc, (X_test[:, top] - off) / sc
-        fit = batch_svm.fit(Z, y, svm.C, svm.tol, passes, jax.random.key(0))
+        fit = batch_svm.SOLVERS[svm.bias](Z, y, svm.C, svm.tol, passes, jax.random.key(0))
         f_test = jnp.dot(Zt, fit.w, precision=jax.lax.Precision.HIGHEST) + fit.b
         f_train = jnp.dot(Z, fit.w, precision=jax.lax.Precision.HIGHEST) + fit.b
         return CeilingFit(accuracy=jnp.mean((f_test > 0) == (y_test == 1)),

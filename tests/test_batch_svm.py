@@ -202,3 +202,155 @@ def test_max_passes_reached_is_not_converged():
     assert np.asarray(res.passes).tolist() == [2, 5] and not np.asarray(res.converged).any()
     two = batch_svm.fit(X, y, C, 1e-3, 2, jax.random.key(0))
     np.testing.assert_allclose(np.asarray(res.alpha[0]), np.asarray(two.alpha), rtol=0, atol=1e-6)
+
+
+# ----------------------------------------------------------------------------------------------
+# The free-bias solver against scikit-learn's SVC(kernel="linear") and its own optimality conditions.
+
+FREE_TOL = 1e-4
+
+
+def _imbalanced(n=800, m=30, seed=5, positives=0.15):
+    """A fraction `positives` of positives: the top of a noisy linear score."""
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, m)).astype(np.float32)
+    score = X @ rng.normal(size=m) / np.sqrt(m) + 0.5 * rng.normal(size=n)
+    return X * np.float32(0.3), (score > np.quantile(score, 1.0 - positives)).astype(np.int32)
+
+
+def _offset(seed=3):
+    """_gaussian shifted by a large common offset: all features positive, like ranges in metres."""
+    X, y = _gaussian(seed=seed)
+    return X + np.float32(5.0), y
+
+
+# rare negatives: fewer candidates with beta > A than half a working set, at first (they must not
+# bring in samples twice)
+FREE_CASES = {"gaussian": _gaussian, "offset": _offset, "imbalanced": _imbalanced,
+              "rare_negatives": lambda: _imbalanced(n=1000, seed=6, positives=0.98)}
+
+
+@pytest.fixture(scope="module", params=list(FREE_CASES))
+def free(request):
+    X, y = FREE_CASES[request.param]()
+    return X, y, batch_svm.fit_free(X, y, C, FREE_TOL, 10_000, jax.random.key(0))
+
+
+def _svc(X, y):
+    svm = pytest.importorskip("sklearn.svm")
+    ref = svm.SVC(kernel="linear", C=C, tol=1e-6).fit(X, y)
+    return ref.coef_[0].astype(np.float64), float(ref.intercept_[0])
+
+
+def _free_primal(X, y, w, b):
+    s = 2.0 * y - 1.0
+    return 0.5 * w @ w + C * np.maximum(0.0, 1.0 - s * (X.astype(np.float64) @ w + b)).sum()
+
+
+def _free_gap(X, y, w, beta):
+    """The free-bias gap at (w, beta) in float64, and the two extremes that bound b."""
+    s = 2.0 * y - 1.0
+    g = s - X.astype(np.float64) @ w
+    lo, hi = np.minimum(0.0, C * s), np.maximum(0.0, C * s)
+    g_up, g_low = g[beta < hi].max(initial=-np.inf), g[beta > lo].min(initial=np.inf)
+    return max(g_up - g_low, 0.0), g_up, g_low
+
+
+def test_free_matches_svc(free):
+    X, y, res = free
+    w_ref, b_ref = _svc(X, y)
+    r = _numpy(res)
+    assert bool(res.converged) and r["gap"] <= FREE_TOL
+    assert np.abs(r["w"] - w_ref).max() <= 1e-3 * np.abs(w_ref).max()
+    assert abs(r["b"] - b_ref) <= 1e-2
+    assert np.mean((X @ r["w"] + r["b"] > 0) == (X @ w_ref + b_ref > 0)) >= 0.99
+    p, p_ref = _free_primal(X, y, r["w"], r["b"]), _free_primal(X, y, w_ref, b_ref)
+    assert abs(p - p_ref) <= 1e-4 * p_ref
+
+
+def test_free_kkt_and_dual_feasibility(free):
+    X, y, res = free
+    r = _numpy(res)
+    s, alpha = 2.0 * y - 1.0, r["alpha"]
+    beta = alpha * s
+    assert alpha.min() >= 0.0 and alpha.max() <= C
+    assert 0 < np.sum((alpha > 0) & (alpha < C)) and 0 < np.sum(alpha == C)  # free and bounded SVs
+    assert abs(beta.sum()) <= 1e-5 * C * len(y)  # the equality constraint, up to float32 rounding
+    # w is the primal image of beta (recomputed from beta before returning)
+    assert np.abs(r["w"] - X.astype(np.float64).T @ beta).max() <= 1e-5 * max(1.0, np.abs(r["w"]).max())
+    gap, g_up, g_low = _free_gap(X, y, r["w"], beta)
+    assert gap == pytest.approx(r["gap"], abs=1e-5) and gap <= FREE_TOL + 1e-5
+    assert g_low - 1e-5 <= r["b"] <= g_up + 1e-5  # b within the extremes (an interval of width gap)
+    # KKT in margin units: alpha = 0 outside the margin, alpha = C inside, free SVs on it, all up to gap
+    margin = s * (X.astype(np.float64) @ r["w"] + r["b"])
+    slack = gap + 1e-5
+    assert np.all(margin[alpha == 0.0] >= 1.0 - slack)
+    assert np.all(margin[alpha == C] <= 1.0 + slack)
+    assert np.all(np.abs(margin[(alpha > 0.0) & (alpha < C)] - 1.0) <= slack)
+    # weak duality and a small duality gap
+    p = _free_primal(X, y, X.astype(np.float64).T @ beta, r["b"])
+    v = X.astype(np.float64).T @ beta
+    d = s @ beta - 0.5 * v @ v
+    assert -1e-6 * p <= p - d <= 1e-3 * p
+
+
+def test_free_is_offset_invariant():
+    X, y = _gaussian(seed=3)
+    a = _numpy(batch_svm.fit_free(X, y, C, FREE_TOL, 10_000, jax.random.key(0)))
+    b = _numpy(batch_svm.fit_free(X + np.float32(5.0), y, C, FREE_TOL, 10_000, jax.random.key(0)))
+    assert np.abs(a["w"] - b["w"]).max() <= 1e-3 * np.abs(a["w"]).max()
+    assert b["b"] == pytest.approx(a["b"] - 5.0 * a["w"].sum(), abs=1e-2)
+
+
+FREE_VMAP = jax.vmap(batch_svm.fit_free, in_axes=(None, 0, None, None, None, None))
+
+
+def test_free_vmap_equals_separate_fits():
+    X, _ = _gaussian()
+    rng = np.random.default_rng(7)  # three noisy linear rules on the same features
+    Y = np.stack([(X @ rng.normal(size=X.shape[1]) + noise * rng.normal(size=len(X)) > 0).astype(np.int32)
+                  for noise in (0.2, 0.5, 1.5)])
+    key = jax.random.key(0)
+    # step by step: a few outer iterations (deterministic, so the same steps up to float rounding)
+    early = [batch_svm.fit_free(X, y, C, FREE_TOL, 3, key) for y in Y]
+    _same_steps(FREE_VMAP(X, jnp.asarray(Y), C, FREE_TOL, 3, key), _stack(*early))
+    # to convergence, the problems stopping after different numbers of outer iterations
+    alone = _stack(*[batch_svm.fit_free(X, y, C, FREE_TOL, 10_000, key) for y in Y])
+    assert len(set(np.asarray(alone.passes).tolist())) > 1
+    together = FREE_VMAP(X, jnp.asarray(Y), C, FREE_TOL, 10_000, key)
+    assert np.asarray(together.converged).all() and np.asarray(alone.converged).all()
+    for k in range(len(Y)):
+        w, w_ref = np.asarray(together.w[k], np.float64), np.asarray(alone.w[k], np.float64)
+        assert np.abs(w - w_ref).max() <= 1e-3 * np.abs(w_ref).max()
+        assert float(together.b[k]) == pytest.approx(float(alone.b[k]), abs=1e-2)
+    # over features too, as the ceiling vmaps (each action its own Z), and over per-problem budgets
+    Xs = jnp.stack([X, X[::-1].copy(), X + np.float32(5.0)])
+    batched = jax.vmap(batch_svm.fit_free, in_axes=(0, 0, None, None, 0, None))
+    caps = jnp.array([2, 5, 3])
+    single = [batch_svm.fit_free(x, y, C, FREE_TOL, int(c), key) for x, y, c in zip(Xs, Y, caps)]
+    _same_steps(batched(Xs, jnp.asarray(Y), C, FREE_TOL, caps, key), _stack(*single))
+
+
+def test_free_budget_too_small_is_not_converged():
+    X, y = _gaussian()
+    res = batch_svm.fit_free(X, y, C, 1e-3, 3, jax.random.key(0))
+    assert not bool(res.converged) and int(res.passes) == 3 and float(res.gap) > 1e-3
+    assert np.asarray(res.alpha).max() > 0.0
+    # no iteration: beta = 0, w = 0, g = s: max g over the positives 1, min over the negatives -1
+    res = batch_svm.fit_free(X, y, C, 1e-3, 0, jax.random.key(0))
+    assert not bool(res.converged) and int(res.passes) == 0
+    assert not np.asarray(res.alpha).any() and float(res.gap) == 2.0
+
+
+def test_free_one_class():
+    """All negatives: beta = 0 is optimal (no beta may rise), b = -1 puts every sample on the margin."""
+    X, _ = _gaussian()
+    res = batch_svm.fit_free(X, np.zeros(len(X), np.int32), C, 1e-3, 100, jax.random.key(0))
+    assert bool(res.converged) and int(res.passes) == 0 and float(res.gap) == 0.0
+    assert not np.asarray(res.alpha).any() and not np.asarray(res.w).any() and float(res.b) == -1.0
+
+
+def test_solvers_by_bias():
+    from curiojax import learner
+    assert batch_svm.SOLVERS == {"regularised": batch_svm.fit, "free": batch_svm.fit_free}
+    assert batch_svm.SOLVERS[learner.SVMConfig().bias] is batch_svm.fit_free

@@ -354,11 +354,13 @@ def test_density_sets_the_objects_and_cannot_be_given_with_them():
         config.parse("[data]\nturn_clearance = -1\n")
 
 
-@pytest.mark.parametrize("scaling", ["none", "pool"])
-def test_ceiling_is_linear_svc_on_all_candidates(scaling):
-    """The batch ceiling is LinearSVC (hinge, C = 1) on the selected features of every candidate, also on
-    raw features of mixed scales, as the scans' (metres up to 3, fractions of a few hundredths)."""
-    from sklearn.svm import LinearSVC
+@pytest.mark.parametrize("scaling,bias", [("none", "free"), ("pool", "free"), ("none", "regularised"),
+                                          ("pool", "regularised")])
+def test_ceiling_is_the_batch_svm_of_its_bias_on_all_candidates(scaling, bias):
+    """The batch ceiling is scikit-learn's SVM of the learner's objective (free bias: SVC(kernel="linear");
+    regularised: LinearSVC(hinge)), C = 1, on the selected features of every candidate, also on raw
+    features of mixed scales, as the scans' (metres up to 3, fractions of a few hundredths)."""
+    from sklearn.svm import SVC, LinearSVC
     from curiojax import grid, learner
     rng = np.random.default_rng(4)
     n, n_test, d, m = 600, 300, 40, 15
@@ -367,17 +369,19 @@ def test_ceiling_is_linear_svc_on_all_candidates(scaling):
     scales = np.where(np.arange(d) % 2 == 0, 1.0, 0.02).astype(np.float32)
     X = X * scales + 1.5 * scales
     data = LearnData.create(X[:n], y[:, :n], X[n:], y[:, n:])
-    out = sweep.batch_ceiling(data, (0,), m, 10, learner.SVMConfig(), scaling)
-    assert bool(out["converged"][0])
+    svm = learner.SVMConfig(bias=bias)
+    out = sweep.batch_ceiling(data, (0,), m, 10, svm, scaling)
+    assert bool(out["converged"][0]) and float(out["gap"][0]) <= svm.tol
     top = np.asarray(grid.select_features(data.X_train, data.y_train, 10, m))[0]
     Z, Zt = X[:n, top], X[n:, top]
     if scaling == "pool":
         Z, Zt = (Z - Z.mean(0)) / Z.std(0), (Zt - Z.mean(0)) / Z.std(0)
-    ref = LinearSVC(C=1.0, loss="hinge", tol=1e-8, max_iter=10_000_000).fit(Z, y[0, :n])
+    ref = (SVC(kernel="linear", C=1.0, tol=1e-6) if bias == "free" else
+           LinearSVC(C=1.0, loss="hinge", tol=1e-8, max_iter=10_000_000)).fit(Z, y[0, :n])
     f_ref = ref.decision_function(Zt)
     assert np.mean((out["decision"][0] > 0) == (f_ref > 0)) >= 0.99
     np.testing.assert_allclose(out["decision"][0], f_ref, atol=0.05 * np.abs(f_ref).max())
     assert abs(float(out["accuracy"][0]) - ref.score(Zt, y[0, n:])) <= 2 / n_test
-    if scaling == "none":   # [learn] ceiling_passes is the budget: raw features need far more than 3 passes
-        short = sweep.batch_ceiling(data, (0,), m, 10, learner.SVMConfig(), scaling, passes=3)
+    if scaling == "none":   # [learn] ceiling_passes is the budget: 3 passes (outer iterations) are too few
+        short = sweep.batch_ceiling(data, (0,), m, 10, svm, scaling, passes=3)
         assert not bool(short["converged"][0])

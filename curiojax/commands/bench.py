@@ -5,7 +5,7 @@ import importlib
 
 from curiojax.io import check_folder_destination
 
-NAMES = ("scan", "learn", "physics", "scale")
+NAMES = ("scan", "learn", "physics", "scale", "online")
 
 
 def main(args) -> int:
@@ -14,6 +14,10 @@ def main(args) -> int:
     kwargs = dict(out_dir=args.out_dir, quick=args.quick, tag=args.tag)
     if args.name == "physics":
         kwargs.update(batches=args.batches, engines=args.engine)
+    if args.name == "online":
+        kwargs.update(dataset=args.dataset, public=args.public, orderings=args.orderings,
+                      n_bootstrap=args.n_bootstrap, checkpoints=args.checkpoints, scaling=args.scaling,
+                      bias=args.bias)
     if args.name == "learn" and args.pool:
         from curiojax.benchmarks import learn_pool
         return learn_pool.run(args.pool, args.out_dir, args.tag, max_gb=args.max_gb,

@@ -26,7 +26,7 @@ import numpy as np
 
 from curiojax import learner, relief
 from curiojax.errors import ConfigError, check
-from curiojax.grid import SCALINGS, scale_stats
+from curiojax.grid import SCALINGS, GridConfig, scale_stats
 from curiojax.io import savez_atomic
 
 CLASSIFIERS_FILE = "classifiers.npz"
@@ -62,7 +62,7 @@ class Classifiers:
 def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float = 0.5, rule: str = "curious",
                       budget: int | None = None, n_select: int = 2500, neighbours: int = 10,
                       svm: learner.SVMConfig = learner.SVMConfig(),
-                      scaling: str = "none") -> tuple[Classifiers, dict]:
+                      scaling: str = GridConfig.scaling) -> tuple[Classifiers, dict]:
     """Trains one classifier per action on a dataset's training pool, as in the paper.
 
     dataset: anything with X_train (n, F) and y_train (A, n) in {0, 1} (`dataset.Dataset`, `grid.LearnData`).
@@ -93,7 +93,8 @@ def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float
     out = {f: [] for f in ("index", "mean", "std", "w", "b")}
     # "relief_k" is the key earlier runs' compare.json and metrics.json hold
     info = {"n_bootstrap": n_bootstrap, "tau": "inf" if math.isinf(tau) else float(tau), "rule": rule,
-            "budget": budget, "n_select": m, "relief_k": neighbours, "C": svm.C, "pool": n, "interactions": [],
+            "budget": budget, "n_select": m, "relief_k": neighbours, "C": svm.C, "bias": svm.bias,
+            "scaling": scaling, "pool": n, "interactions": [],
             "budget_reached": []}
     for a in range(y.shape[0]):
         top = np.asarray(_relief_top(jnp.asarray(Xp[:n_bootstrap]), jnp.asarray(yp[a, :n_bootstrap]), neighbours, m))
