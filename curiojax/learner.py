@@ -450,13 +450,10 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
             reading = jnp.any(live[ordered] & ~c["wait"])
         return ~reading | (jnp.any(waiting) & (2 * jnp.sum(waiting) >= jnp.sum(live)))
 
-    def solve(state, on):
-        """PROCESS the new slot, then REPROCESS steps until the violation < tol, at most cfg.reprocess
-        (cfg.finish where the interaction is a checkpoint's), for the runs `on`; then w and b from alpha."""
+    def reprocess(state, alpha, F, on, budget):
+        """REPROCESS steps for the runs `on` until the violation < tol, at most `budget` (R,) each; then w,
+        F and b from alpha."""
         used = jnp.arange(L)[None] < state.count[:, None]
-        budget = jnp.where(jnp.isin(state.count, ckpt), max(cfg.finish, cfg.reprocess), cfg.reprocess)
-        alpha, F, _, _ = first(state.alpha, state.s, state.F, state.K, used, state.count - 1)
-        alpha, F = jnp.where(on[:, None], alpha, state.alpha), jnp.where(on[:, None], F, state.F)
 
         def need(carry):
             alpha, F, k = carry
@@ -471,6 +468,15 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
         alpha, F, _ = jax.lax.while_loop(lambda c: jnp.any(need(c)), body, (alpha, F, jnp.zeros(R, jnp.int32)))
         new = refresh(dataclasses.replace(state, alpha=alpha, F=F))
         return jax.tree.map(lambda a, b: jnp.where(on.reshape((R,) + (1,) * (a.ndim - 1)), a, b), new, state)
+
+    def solve(state, on):
+        """PROCESS the new slot, then REPROCESS: at most cfg.reprocess steps, cfg.finish where the
+        interaction is a checkpoint's (a scored model)."""
+        used = jnp.arange(L)[None] < state.count[:, None]
+        budget = jnp.where(jnp.isin(state.count, ckpt), max(cfg.finish, cfg.reprocess), cfg.reprocess)
+        alpha, F, _, _ = first(state.alpha, state.s, state.F, state.K, used, state.count - 1)
+        alpha, F = jnp.where(on[:, None], alpha, state.alpha), jnp.where(on[:, None], F, state.F)
+        return reprocess(state, alpha, F, on, budget)
 
     def learn(c):
         """Every waiting run labels its candidate (LASVM's pick theirs now), in one batched step."""
@@ -533,7 +539,10 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
     if active.size:
         init["used"] = jnp.arange(n)[None] < nb[active][:, None]
     out = jax.lax.while_loop(going, body, init)
+    # A run whose pool ran out before its last checkpoint: its final model, scored there, is finished too.
     final, count = out["state"], out["state"].count
+    short = count < top
+    final = reprocess(final, final.alpha, final.F, short, jnp.full(R, max(cfg.finish, cfg.reprocess)))
     final_violation = viol(final.alpha, final.s, final.F, jnp.arange(L)[None] < count[:, None])
     reached = ckpt[None] <= count[:, None]
     at_ckpt = jnp.take_along_axis(out["consumed_at"], jnp.clip(ckpt - 1, 0, L - 1)[None].repeat(R, 0), axis=1)

@@ -64,13 +64,15 @@ def test_report_names_each_planted_verdict(tmp_path):
                 for c in CELLS:
                     for q in (100, 250, 400):
                         acc = planted(c, q, o, rng)
+                        # every model converged but those of tau = 0.1 at the 400th in ordering 3
+                        viol = 0.05 if (c.tau == 0.1 and q == 400 and o == 3) else 4e-4
                         w.writerow([a, o, c.rule, sweep.format_tau(c.tau), c.n_bootstrap, q, acc, acc - 0.1, "",
-                                    q, 1])
+                                    viol, q, 1])
     with open(tmp_path / "ceiling.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(sweep.CEILING_COLUMNS)
         for a in (0, 1):
-            w.writerow([a, 0.80, 0.75, "", 0.9, 50, 120, 1, 0.6])   # 10 points above the curious learner
+            w.writerow([a, 0.80, 0.75, "", 0.9, 50, 120, 1, 6e-4, 40, 0.6])   # 10 points above the curious learner
     report.make_report(tmp_path)
     got = json.loads((tmp_path / "findings.json").read_text())
     assert got["orderings"] == ORDERINGS
@@ -84,6 +86,12 @@ def test_report_names_each_planted_verdict(tmp_path):
     assert [(c["b"]["tau"], c["checkpoint"]) for c in worse] == [(1.0, 250)]
     md = (tmp_path / "report.md").read_text()
     assert "## Findings" in md and "contradicted" in md and "ROC AUC" in md
+    # the convergence section flags exactly the cell with a model beyond the tolerance (1e-3 by default)
+    conv = md[md.index("## Convergence"):md.index("## Findings")]
+    assert "**Not converged**: curious nb=50 τ=0.1.\n" in conv
+    # ordering 3 at the 400th, both actions: 70 of its 2 x 12 x 3 = 72 models within tol
+    assert "| curious nb=50 τ=0.1 | 97.2 | 0.0004 | 0.05 | **no** |" in conv
+    assert "| curious nb=50 τ=0.5 | 100.0 | 0.0004 | 0.0004 | yes |" in conv
 
 
 def test_two_learners_at_chance_are_inconclusive():

@@ -133,6 +133,8 @@ def _replay(X, y, nb, tau, checkpoints, cfg):
         coordinate(st.add(p))
         greedy(_budget(cfg, st.k, checkpoints))
         st.F[:st.k] = st.K[:st.k, :st.k] @ (st.alpha[:st.k] * st.s[:st.k])
+    if st.k < top:   # the pool ran out first: the final model, scored at the checkpoints not reached, is finished
+        greedy(max(cfg.finish, cfg.reprocess))
     return st.pos, st.w(), st.alpha[:st.k] @ st.s[:st.k]
 
 
@@ -223,6 +225,8 @@ def _free_replay(X, y, nb, tau, checkpoints, cfg):
             pair(g, i, l)
         solve(_budget(cfg, st.k, checkpoints))
         st.F[:st.k] = st.K[:st.k, :st.k] @ (st.alpha[:st.k] * st.s[:st.k])
+    if st.k < top:   # the pool ran out first: the final model, scored at the checkpoints not reached, is finished
+        solve(max(cfg.finish, cfg.reprocess))
     return st.pos, st.w(), bias()
 
 
@@ -429,17 +433,17 @@ def test_violation_is_the_checkpoint_models_kkt_violation(run):
 def test_budgets_bound_the_violation():
     """With a REPROCESS budget that every label's solve ends within, every checkpoint's model is
     converged (violation < tol), on centred and un-centred features. The default finishes the models it
-    scores (a checkpoint's interaction: at most `finish` steps), so that every checkpoint reached is
-    converged too, while the one the pool's end left (the final model, not finished) is not. With no
-    budget (PROCESS only, no finishing) the models past the bootstrap are far from converged."""
+    scores (a checkpoint's interaction, and the final model where the pool ran out first: at most `finish`
+    steps), so that every checkpoint is converged too. With no budget (PROCESS only, no finishing) the
+    models past the bootstrap are far from converged."""
     for pool in ("plain", "offset"):
         v = np.asarray(_fit(pool, 0.7, CONVERGED)[2].violation[0])
         assert np.all(v < CONVERGED.tol), (pool, v)
     for tau in (math.inf, 0.7):
         res = _fit("plain", tau, FREE)[2]
         v, reached = np.asarray(res.violation[0]), np.asarray(res.reached[0])
-        assert np.all(v[reached] < FREE.tol), (tau, v)
-        assert reached.all() if tau == math.inf else np.all(v[~reached] > 10 * FREE.tol), (tau, v)
+        assert np.all(v < FREE.tol), (tau, v)
+        assert reached.all() if tau == math.inf else not reached.all(), (tau, reached)   # 0.7: the pool runs out
     v = np.asarray(_fit("offset", 0.7, NONE)[2].violation[0])
     assert v[0] < NONE.tol and np.all(v[2:] > 10 * NONE.tol), v   # checkpoints 10, 50: the bootstrap
 
