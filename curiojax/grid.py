@@ -224,7 +224,10 @@ def memory_budget() -> int:
 
 
 def run_grid(data: LearnData, cfg: GridConfig, key: jax.Array, devices=None) -> GridResult:
-    """All cells of the sweep; deterministic for a key (an ordering's results do not depend on chunking).
+    """All cells of the sweep; deterministic for a key and a chunking. Known defect (issue 29): with the
+    converged learner a curious or lasvm run's float rounding depends on how many runs share its chunk
+    (`orderings_per_chunk`, by default from the machine's memory), and near-ties in the curiosity band
+    then change its path; tau = inf, random and tau = 0 runs do not depend on it.
 
     devices: the orderings are split over these (default: every visible device, `curiojax.shard`);
     with one device the grid runs unsharded. The result does not depend on the number of devices."""

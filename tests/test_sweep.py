@@ -161,6 +161,9 @@ def test_cells_of_rules_and_defaults():
     ("[[learn.grid]]\nn_bootstrap = [0]\n", "learn.grid[0].n_bootstrap[0]"),
     ("[learn]\nceiling = 1\n", "learn.ceiling"),
     ('[learn]\npart_actions = "all"\n', "learn.part_actions"),
+    ('[learn]\nbias = "none"\n', "learn.bias"),
+    ("[learn]\ntol = 0\n", "learn.tol"),
+    ("[learn]\nfinish = -1\n", "learn.finish"),
 ])
 def test_bad_config_is_one_line_exit_2_nothing_written(tmp_path, capsys, user_npz, body, key):
     p = tmp_path / "bad.toml"
@@ -371,7 +374,9 @@ def test_ceiling_is_the_batch_svm_of_its_bias_on_all_candidates(scaling, bias):
     data = LearnData.create(X[:n], y[:, :n], X[n:], y[:, n:])
     svm = learner.SVMConfig(bias=bias)
     out = sweep.batch_ceiling(data, (0,), m, 10, svm, scaling)
-    assert bool(out["converged"][0]) and float(out["gap"][0]) <= svm.tol
+    assert bool(out["converged"][0])
+    if bias == "free":   # its gap is the returned model's; liblinear's criterion is met during the last pass
+        assert float(out["gap"][0]) <= svm.tol
     top = np.asarray(grid.select_features(data.X_train, data.y_train, 10, m))[0]
     Z, Zt = X[:n, top], X[n:, top]
     if scaling == "pool":
