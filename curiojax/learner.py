@@ -190,7 +190,7 @@ def slots_for(checkpoints: tuple[int, ...], n_bootstrap: int, n: int) -> int:
 # F_i = sum_j alpha_j s_j K_ij (K with its +1: the decision value under the regularised bias; under the
 # free bias sum alpha s = 0, so F_i = w.z_i). `violation` is the KKT violation of the labelled slots in
 # margin units, `bias` the model's b, `first` the PROCESS step of a new slot l, `step` one REPROCESS
-# step; the steps return (alpha, F) and the two slots they moved with their alpha changes.
+# step; the steps return (alpha, F).
 
 def _delta(a, s, F, k, C):
     """alpha_i's change in the exact coordinate step: clip(a - (s F - 1) / K_ii, 0, C) - a."""
@@ -219,9 +219,9 @@ def _argmax(x: jax.Array) -> jax.Array:
 
 
 def _coordinate(alpha, F, K, i, s, C):
-    """The coordinate step on slot i (regularised bias): (alpha, F, (i, i), (delta, 0))."""
+    """The coordinate step on slot i (regularised bias): (alpha, F)."""
     delta = _delta(alpha[i], s[i], F[i], K[i, i], C)
-    return alpha.at[i].add(delta), F + (delta * s[i]) * K[i], jnp.stack([i, i]), jnp.stack([delta, 0.0])
+    return alpha.at[i].add(delta), F + (delta * s[i]) * K[i]
 
 
 def _reg_violation(alpha, s, F, used, C):
@@ -241,14 +241,18 @@ def _reg_first(alpha, s, F, K, used, l, C):
     return _coordinate(alpha, F, K, l, s, C)
 
 
+def _may_fall(alpha, s, used, C):
+    """(L,) bool the slots whose beta = alpha s may fall (beta > A = min(0, C s))."""
+    return used & jnp.where(s > 0, alpha > 0, alpha < C)
+
+
 def _extremes(alpha, s, F, used, C):
     """LASVM's gradient g = s - F, and the extremes that bound b: max g over the slots whose beta =
     alpha s may rise (g_up, index i) and min g over those whose beta may fall (g_low, index j); -inf /
     +inf where the set is empty."""
     g = s - F
-    pos = s > 0
-    up = used & jnp.where(pos, alpha < C, alpha > 0)
-    low = used & jnp.where(pos, alpha > 0, alpha < C)
+    up = used & jnp.where(s > 0, alpha < C, alpha > 0)
+    low = _may_fall(alpha, s, used, C)
     g_up, g_low = jnp.where(up, g, -jnp.inf), jnp.where(low, g, jnp.inf)
     i, j = _argmax(g_up), _argmax(-g_low)
     return g, g_up[i], i, g_low[j], j
@@ -268,7 +272,7 @@ def _free_bias(alpha, s, F, used, C):
 
 def _pair(alpha, s, F, K, g, i, j, C):
     """The exact step beta_i += lam, beta_j -= lam (LASVM's direction search; sum beta stays 0), lam
-    clipped to the box; (alpha, F, (i, j), alpha changes). No step when i == j or g_i <= g_j."""
+    clipped to the box; (alpha, F). No step when i == j or g_i <= g_j."""
     curv = jnp.maximum(K[i, i] + K[j, j] - 2.0 * K[i, j], 1e-12)
     room_i = jnp.where(s[i] > 0, C - alpha[i], alpha[i])
     room_j = jnp.where(s[j] > 0, alpha[j], C - alpha[j])
@@ -278,9 +282,8 @@ def _pair(alpha, s, F, K, g, i, j, C):
     new_i = jnp.where(lam >= room_i, jnp.where(s[i] > 0, C, 0.0), alpha[i] + lam * s[i])
     new_j = jnp.where(lam >= room_j, jnp.where(s[j] > 0, 0.0, C), alpha[j] - lam * s[j])
     new_i, new_j = jnp.where(lam > 0, new_i, alpha[i]), jnp.where(lam > 0, new_j, alpha[j])
-    d_i, d_j = new_i - alpha[i], new_j - alpha[j]
     alpha = alpha.at[i].set(new_i).at[j].set(new_j)
-    return alpha, F + lam * (K[i] - K[j]), jnp.stack([i, j]), jnp.stack([d_i, d_j])
+    return alpha, F + lam * (K[i] - K[j])
 
 
 def _free_step(alpha, s, F, K, used, C):
@@ -288,8 +291,7 @@ def _free_step(alpha, s, F, K, used, C):
     second-order gain (g_i - g_j)^2 / curvature (libsvm's WSS 2, Fan, Chen & Lin 2005): far fewer steps
     to tol than the maximal violating pair once many slots are free."""
     g, _, i, _, _ = _extremes(alpha, s, F, used, C)
-    pos = s > 0
-    low = used & jnp.where(pos, alpha > 0, alpha < C)
+    low = _may_fall(alpha, s, used, C)
     gain = g[i] - g
     curv = jnp.maximum(K[i, i] + jnp.diagonal(K) - 2.0 * K[i], 1e-12)
     j = _argmax(jnp.where(low & (gain > 0), gain * gain / curv, -1.0))
@@ -362,7 +364,7 @@ def bootstrap(pool: Pool, lane: Lane, n_bootstrap: jax.Array, slots: int, cfg: S
 
     def body(carry):
         alpha, F, step = carry
-        alpha, F, _, _ = dual.step(alpha, s, F, K, used, cfg.C)
+        alpha, F = dual.step(alpha, s, F, K, used, cfg.C)
         return alpha, F, step + 1
 
     zero = jnp.zeros(slots, jnp.float32)
@@ -462,7 +464,7 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
         def body(carry):
             alpha, F, k = carry
             go = need(carry)
-            a2, F2, _, _ = step(alpha, state.s, F, state.K, used)
+            a2, F2 = step(alpha, state.s, F, state.K, used)
             return jnp.where(go[:, None], a2, alpha), jnp.where(go[:, None], F2, F), k + go
 
         alpha, F, _ = jax.lax.while_loop(lambda c: jnp.any(need(c)), body, (alpha, F, jnp.zeros(R, jnp.int32)))
@@ -474,7 +476,7 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
         interaction is a checkpoint's (a scored model)."""
         used = jnp.arange(L)[None] < state.count[:, None]
         budget = jnp.where(jnp.isin(state.count, ckpt), max(cfg.finish, cfg.reprocess), cfg.reprocess)
-        alpha, F, _, _ = first(state.alpha, state.s, state.F, state.K, used, state.count - 1)
+        alpha, F = first(state.alpha, state.s, state.F, state.K, used, state.count - 1)
         alpha, F = jnp.where(on[:, None], alpha, state.alpha), jnp.where(on[:, None], F, state.F)
         return reprocess(state, alpha, F, on, budget)
 

@@ -166,12 +166,8 @@ def grid_config(n: int, d: int, n_bootstrap: int, orderings: int, checkpoints: t
         check(scaling in grid.SCALINGS, "--scaling", f"one of {', '.join(grid.SCALINGS)}", scaling)
         cfg = dataclasses.replace(cfg, scaling=scaling)
     if bias is not None:
-        allowed = getattr(learner, "BIASES", None)
-        check(allowed is None or bias in allowed, "--bias", f"one of {', '.join(allowed or ())}", bias)
-        try:   # passed through, so that it works whenever SVMConfig has the field
-            cfg = dataclasses.replace(cfg, svm=dataclasses.replace(cfg.svm, bias=bias))
-        except TypeError:
-            raise ConfigError("--bias: this learner has no bias setting yet (learner.SVMConfig.bias)") from None
+        check(bias in learner.BIASES, "--bias", f"one of {', '.join(learner.BIASES)}", bias)
+        cfg = dataclasses.replace(cfg, svm=dataclasses.replace(cfg.svm, bias=bias))
     return cfg
 
 
