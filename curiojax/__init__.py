@@ -3,6 +3,13 @@
 The public functional API, one stage per module: scene -> scan -> features -> perceive (batched),
 and the learning core relief -> learner -> grid.
 """
+from importlib import metadata as _metadata
+
+try:
+    __version__ = _metadata.version("curiojax")  # one source: pyproject.toml's [project] version
+except _metadata.PackageNotFoundError:  # a source tree on PYTHONPATH, not installed
+    __version__ = "0+unknown"
+
 from curiojax.errors import ConfigError
 from curiojax.featurize import FeatureConfig, features, n_features, normals
 from curiojax.grid import Cell, GridConfig, LearnData, Setting, run_grid

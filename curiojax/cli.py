@@ -1,15 +1,29 @@
-"""The `curiojax` command line: the parser, and `main`, which runs one subcommand of
-`curiojax.commands`; a user error prints one line and exits with code 2, without a traceback."""
+"""The `curiojax` command line: the parser and `main`. A user error prints one line and exits with
+code 2, without a traceback. What the tool does, for its user, is DESCRIPTION (`curiojax --help`)."""
 from __future__ import annotations
 
 import argparse
 import importlib
 import sys
 
-from curiojax import compile_cache
+from curiojax import __version__, compile_cache
 from curiojax.errors import ConfigError
 from curiojax.commands.bench import NAMES as BENCHMARKS
 from curiojax.grid import SCALINGS, GridConfig
+
+DESCRIPTION = """\
+Reproduces and sweeps Ugur et al., "Curiosity-driven learning of traversability affordance on a mobile
+robot" (ICDL 2007): random rooms, 3D range scans and their 35,100 features, MuJoCo physics labels of
+seven actions, an online SVM that interacts only where it is unsure (curiosity), and the paper's
+Fig. 5 / Fig. 6 sweeps with a report.
+
+Start with the main job, which builds a small dataset, runs the sweep and writes figures and a report
+to results/quick/ (about two minutes on a laptop's CPU):
+
+    curiojax run sweeps/quick.toml
+
+sweeps/ holds the sweep files (paper.toml is the paper at full scale; sweeps/README.md lists every
+key), results/ the committed findings, and `curiojax COMMAND --help` the options of each command."""
 
 ENGINE_ALIASES = {"jax": "mjx"}  # the MJX engine's older spelling (PhysicsConfig.impl "jax", --physics-impl jax)
 
@@ -27,7 +41,9 @@ def _engine(value: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="curiojax", description=__doc__)
+    parser = argparse.ArgumentParser(prog="curiojax", description=DESCRIPTION,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"curiojax {__version__}")
     parser.add_argument("--distributed", action="store_true",
                         help="multi-host: call jax.distributed.initialize() first, with the three options below "
                              "or, left out, what SLURM / Open MPI / TPU give it (see curiojax/shard.py)")

@@ -199,10 +199,14 @@ def _parse_data(t: dict) -> dict[str, Any]:
 
 
 def _parse_learn(t: dict) -> LearnConfig:
+    for old, new in LEARN_ALIASES.items():
+        check(not (old in t and new in t), f"learn.{old}", f"given without learn.{new} (the same key)", t.get(old))
+    written = {LEARN_ALIASES.get(k, k): k for k in t}  # errors name a key as the file spells it
     t = {LEARN_ALIASES.get(k, k): v for k, v in t.items()}
     keys = specs(LearnConfig)
     _known(t, tuple(k for k in keys if k != "sets") + _SET_KEYS + ("grid",), "learn.")
-    kw: dict[str, Any] = {k: spec.parse(t[k], f"learn.{k}") for k, (spec, _) in keys.items() if spec.parsed and k in t}
+    kw: dict[str, Any] = {k: spec.parse(t[k], f"learn.{written[k]}") for k, (spec, _) in keys.items()
+                          if spec.parsed and k in t}
     if "actions" in t:
         a = t["actions"]
         if a == "all":

@@ -97,7 +97,7 @@ from curiojax.grid import LearnData
 from curiojax.io import device_label, package_versions, savez_atomic
 from curiojax.perception import PerceptionConfig, perceive
 from curiojax.progress import task as progress_task
-from curiojax.scene import KIND_NAMES, Scene, SceneConfig, random_scene
+from curiojax.scene import KIND_NAMES, Scene, SceneConfig, random_scene, through_walls
 from curiojax.spec import key, validate
 
 FORMAT = "curiojax-dataset/1"
@@ -313,6 +313,14 @@ def _step_for(cfg: DataConfig, labeller, devices=None):
 _draw_room = jax.jit(random_scene, static_argnums=1)
 
 
+def check_room(scene: Scene, name: str) -> None:
+    """Refuse a room with an object through a wall (physics would start it in penetration); the rooms
+    `random_scene` draws keep `SceneConfig.gap` from the walls, so this guards a change to it."""
+    past = float(jnp.max(through_walls(scene)))
+    check(past <= 1e-6, f"the {name} room", "free of objects reaching through its walls",
+          f"an object {past:.3g} m through")
+
+
 def _keys(seed: int):
     k_rooms, k_poses = jax.random.split(jax.random.PRNGKey(seed))
     return dict(zip(SPLITS, jax.random.split(k_rooms))), dict(zip(SPLITS, jax.random.split(k_poses)))
@@ -433,6 +441,7 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
         rows_of = {}
         for name, need in zip(SPLITS, (cfg.train_poses, cfg.test_poses)):
             scene = _draw_room(room_keys[name], cfg.perception.scene)
+            check_room(scene, name)
             seconds = timing.setdefault(name, []) if timing is not None else None
             rows_of[name] = scene, _draw_split(name, step, scene, pose_keys[name], need, cfg, table, progress,
                                                n_actions, pool, seconds)

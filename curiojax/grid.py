@@ -37,7 +37,7 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 
 from curiojax.errors import check
-from curiojax import learner, relief, scores, shard
+from curiojax import learner, prng, relief, scores, shard
 
 
 @jax.tree_util.register_dataclass
@@ -230,8 +230,10 @@ def run_grid(data: LearnData, cfg: GridConfig, key: jax.Array, devices=None) -> 
     then change its path; tau = inf, random and tau = 0 runs do not depend on it.
 
     devices: the orderings are split over these (default: every visible device, `curiojax.shard`);
-    with one device the grid runs unsharded. The result does not depend on the number of devices."""
+    with one device the grid runs unsharded. The result does not depend on the number of devices.
+    key: typed or raw (`jax.random.PRNGKey`), the same results."""
     cfg.validate(data)
+    key = prng.typed_key(key)
     devices = shard.device_list(devices)
     if cfg.orderings_per_chunk is None:
         fit = max(1, memory_budget() // bytes_per_ordering(data, cfg))
@@ -280,12 +282,10 @@ def _run_grid(data: LearnData, cfg: GridConfig, key: jax.Array, mesh=None) -> Gr
     if mesh is None:
         out = _map_orderings(data, cfg, keys)
     else:
-        typed = jnp.issubdtype(keys.dtype, jax.dtypes.prng_key)
-        impl = jax.random.key_impl(keys) if typed else None
-        wrap = (lambda raw: jax.random.wrap_key_data(raw, impl=impl)) if typed else (lambda raw: raw)
-        out = jax.shard_map(lambda data, raw: _map_orderings(data, cfg, wrap(raw)), mesh=mesh,
-                            in_specs=(P(), P(shard.AXIS)), out_specs=P(shard.AXIS), check_vma=False)(
-            data, jax.random.key_data(keys) if typed else keys)   # shard_map takes plain arrays
+        impl = jax.random.key_impl(keys)  # shard_map takes plain arrays: the key data, wrapped inside
+        out = jax.shard_map(lambda data, raw: _map_orderings(data, cfg, jax.random.wrap_key_data(raw, impl=impl)),
+                            mesh=mesh, in_specs=(P(), P(shard.AXIS)), out_specs=P(shard.AXIS), check_vma=False)(
+            data, jax.random.key_data(keys))
     return jax.tree.map(lambda x: jnp.moveaxis(x[:cfg.orderings], 0, 1), out)   # (O, A, ...) -> (A, O, ...)
 
 

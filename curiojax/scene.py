@@ -164,6 +164,16 @@ def footprint_radius(scene: Scene) -> jax.Array:
     return jnp.sqrt(hx ** 2 + hy ** 2) + rho
 
 
+def through_walls(scene: Scene) -> jax.Array:
+    """(N,) how far (m) each object's footprint reaches past the nearest wall; <= 0 inside the room,
+    -inf for an empty slot. Physics would start such an object in penetration with the wall."""
+    yaw, hx, hy, rho = footprint(scene)
+    c, s = jnp.abs(jnp.cos(yaw)), jnp.abs(jnp.sin(yaw))
+    reach = jnp.stack([c * hx + s * hy, s * hx + c * hy], axis=-1) + rho[..., None]   # (N, 2) m along x, y
+    past = jnp.max(jnp.abs(scene.xy) + reach, axis=-1) - 0.5 * jnp.asarray(scene.room_size)[..., None]
+    return jnp.where(scene.valid, past, -jnp.inf)
+
+
 def footprint(scene: Scene) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Each object's footprint on the floor as a rounded rectangle: heading (N,) rad of its x side,
     half-sides hx, hy (N,) m and rounding radius (N,) m (a disc is a rectangle of zero sides)."""

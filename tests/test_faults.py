@@ -99,6 +99,32 @@ def test_scan_and_label_check_the_pose(tmp_path, capsys, command, pose, message)
     assert message in err and not out.exists()
 
 
+def test_an_object_through_a_wall_is_refused_by_label_and_scanned_with_a_warning(tmp_path, capsys):
+    room = tmp_path / "room.json"
+    room.write_text(ROOM % '{"kind": "box", "size": [0.4, 0.4, 0.2], "xy": [1.45, 0]}')
+    err = _one_error_line(capsys, cli.main(["label", "--scene", str(room), "--pose", "0", "0", "0"]), "label")
+    assert "objects[0] reaches 0.15 m through a wall" in err and "penetration" in err
+    out = tmp_path / "scan.npz"
+    assert cli.main(["scan", "--scene", str(room), "--pose", "0", "0", "0", "--noise", "0", "--save", str(out)]) == 0
+    warning = capsys.readouterr().err.strip().splitlines()
+    assert warning == ["curiojax scan: warning: objects[0] reaches 0.15 m through a wall; scanned as given"]
+    assert out.exists()
+
+
+def test_the_command_line_introduces_itself(capsys):
+    import curiojax
+    from importlib import metadata
+    assert curiojax.__version__ == metadata.version("curiojax")
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"curiojax {curiojax.__version__}"
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    text = capsys.readouterr().out
+    assert "curiojax run sweeps/quick.toml" in text and "results/" in text and "sweeps/README.md" in text
+    assert "parser" not in text.split("positional arguments")[0]   # a user's words, not the module's
+
+
 def test_an_overlapping_pose_is_allowed_only_when_asked():
     scene = scene_json.scene_from_dict(json.loads(ROOM % SPHERE))
     assert scene_json.check_pose(scene, [0.0, 0.0, 0.0]) is True

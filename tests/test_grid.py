@@ -63,8 +63,15 @@ def test_cells_that_must_agree(result):
 
 def test_deterministic(data, result):
     again = run_grid(data, CFG, jax.random.key(7))
-    for a, b in zip(jax.tree.leaves(result), jax.tree.leaves(again)):
+    raw = run_grid(data, CFG, jax.random.PRNGKey(7))  # a raw uint32 key: the same draws
+    for a, b, c in zip(jax.tree.leaves(result), jax.tree.leaves(again), jax.tree.leaves(raw)):
         np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, c)
+
+
+def test_a_key_that_is_not_one_is_refused_in_one_line(data):
+    with pytest.raises(TypeError, match=r"^key must be a PRNG key, jax.random.key\(seed\) or"):
+        run_grid(data, CFG, 7)
 
 
 @pytest.mark.xfail(strict=False, reason=(

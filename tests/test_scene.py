@@ -157,3 +157,30 @@ def test_turn_clearance_clears_the_turning_circle_and_wall_margin_keeps_poses_of
     np.testing.assert_array_equal(np.asarray(default.valid), np.asarray(base.valid))
     with pytest.raises(ConfigError, match="turn_clearance"):
         sc.RobotConfig(turn_clearance=-0.1)
+
+
+def test_through_walls_measures_how_far_a_footprint_reaches_past_a_wall():
+    objects = [
+        {"kind": "box", "size": [0.4, 0.4, 0.2], "xy": [1.45, 0.0]},                 # 0.15 m through x = 1.5
+        {"kind": "box", "size": [0.4, 0.2, 0.2], "xy": [0.0, -1.3], "yaw": 0.7},    # corner past y = -1.5
+        {"kind": "sphere", "size": [0.3], "xy": [-1.4, 0.0]},                         # 0.05 m through
+        {"kind": "cylinder", "size": [0.2, 0.4], "xy": [1.35, 0.5], "lying": True},  # its length along x
+        {"kind": "cylinder", "size": [0.2, 0.4], "xy": [1.35, -0.5], "yaw": math.pi / 2, "lying": True},
+        {"kind": "cylinder", "size": [0.2, 0.3], "xy": [0.0, 1.0]},                   # well inside
+    ]
+    scene = scene_json.scene_from_dict({"room": {"size": 3.0}, "objects": objects})
+    past = np.asarray(sc.through_walls(scene))
+    rng = np.random.default_rng(0)
+    for i in range(len(objects)):   # oracle: the farthest of many points sampled inside the footprint
+        pts = sample_footprint(scene, i, rng, 20_000)
+        far = np.abs(pts).max() - 1.5
+        assert far <= past[i] + 1e-6 and far >= past[i] - 0.01, (i, far, past[i])
+    assert past[0] == pytest.approx(0.15, abs=1e-6) and past[2] == pytest.approx(0.05, abs=1e-6)
+    assert (past > 0).tolist() == [True, True, True, True, False, False]
+    assert scene_json.objects_through_walls(scene)[0].startswith("objects[0] reaches 0.15 m through a wall")
+    with pytest.raises(ConfigError, match=r"^--scene: objects\[0\] reaches .* \(and 3 more\); physics would"):
+        scene_json.check_inside_walls(scene)
+    from curiojax import dataset   # the builder's guard on its drawn rooms
+    with pytest.raises(ConfigError, match="^the train room must be free of objects reaching through its walls"):
+        dataset.check_room(scene, "train")
+    dataset.check_room(random_scene(jax.random.PRNGKey(1), sc.SceneConfig()), "train")

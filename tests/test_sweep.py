@@ -343,8 +343,13 @@ def test_key_table_of_the_sweep_readme_is_generated_from_the_dataclasses():
 
 def test_old_key_spellings_are_still_read():
     assert config.parse("[learn]\nfeatures = 30\n").learn.n_select == 30
-    with pytest.raises(ConfigError, match="learn.n_select"):
-        config.parse("[learn]\nfeatures = 0\n")
+    # an error names the key as the file spells it
+    with pytest.raises(ConfigError, match=r"^learn\.features must be an integer"):
+        config.parse("[learn]\nfeatures = -1\n")
+    with pytest.raises(ConfigError, match=r"^learn\.n_select must be"):
+        config.parse("[learn]\nn_select = -1\n")
+    with pytest.raises(ConfigError, match=r"^learn\.features .*learn\.n_select"):
+        config.parse("[learn]\nfeatures = 30\nn_select = 30\n")
 
 
 def test_density_sets_the_objects_and_cannot_be_given_with_them():

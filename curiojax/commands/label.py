@@ -45,6 +45,7 @@ def main(args) -> int:
         if args.pose is None:
             raise ConfigError("--pose X Y YAW must be given with --scene")
         scene = scene_json.load_scene(args.scene)
+        scene_json.check_inside_walls(scene)
         if not scene_json.check_pose(scene, args.pose, allow_overlap=args.allow_overlap):
             print("curiojax label: warning: the robot's footprint at this pose overlaps an object or a wall",
                   file=sys.stderr)
