@@ -23,6 +23,7 @@ T_START = time.perf_counter()
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import hashlib  # noqa: E402
+import resource  # noqa: E402
 import json  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -38,6 +39,10 @@ from curiojax.grid import run_grid  # noqa: E402
 from curiojax.io import write_text_atomic  # noqa: E402
 
 TARGET_S = 60.0  # the target: the whole paper, data included, on one H100
+
+
+def _peak_rss_gib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
 
 def _first_batch_excess(seconds: list[float]) -> float | None:
@@ -110,11 +115,13 @@ def main() -> int:
     data = ds.learn_data()
     stats = dataset.label_stats(ds)
     t_data = time.perf_counter() - t0
+    rss = {"data": _peak_rss_gib()}
 
     t0 = time.perf_counter()
     sweep.run_sweep(cfg, data, out, data_id=f"dataset:{dataset.config_hash(dcfg)}", label_stats=stats,
                     timings=dict(data_s=t_data))
     t_sweep = time.perf_counter() - t0
+    rss["sweep"] = _peak_rss_gib()
     t0 = time.perf_counter()
     report.make_report(out)
     t_report = time.perf_counter() - t0
@@ -144,7 +151,8 @@ def main() -> int:
                             learn.ceiling_passes)
         ceiling_warm = time.perf_counter() - t0
 
-    compile_s = {"data_train": _first_batch_excess(batches.get("train", [])),
+    compile_s = {"data_step": batches.get("compile_s"),
+                 "data_train": _first_batch_excess(batches.get("train", [])),
                  "data_test": _first_batch_excess(batches.get("test", [])),
                  "grid": None if grid_warm is None else grid_first - grid_warm,
                  "ceiling": None if ceiling_warm is None else ceiling_first - ceiling_warm}
@@ -152,10 +160,12 @@ def main() -> int:
     result = {"benchmark": "end-to-end", "config": str(args.config), "device": info,
               "data": {"train": int(data.X_train.shape[0]), "test": int(data.X_test.shape[0]),
                        "features": int(data.X_train.shape[1]), "actions": int(data.y_train.shape[0]),
-                       "engine": dcfg.engine, "batch": dcfg.batch, "config_hash": dataset.config_hash(dcfg)},
+                       "engine": dcfg.engine, "batch": batches.get("batch"), "config_hash": dataset.config_hash(dcfg)},
               "grid": {"cells": len(gcfg.cells), "orderings": gcfg.orderings, "m": gcfg.n_select},
               "wall_s": {"imports": t_imports, "data": t_data, "sweep": t_sweep, "report": t_report,
                          "total": total},
+              "peak_rss_gib": {**rss, "note": "the process's peak resident memory (ru_maxrss) by the end of "
+                               "each stage: data; then the sweep's grid and ceiling (the larger of all so far)"},
               "parts_s": parts, "grid_warm_s": grid_warm, "ceiling_warm_s": ceiling_warm,
               "data_batch_seconds": batches, "compile_estimate_s": compile_s, "compilation": compilation,
               "tables_sha256": tables_sha256,

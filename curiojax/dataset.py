@@ -93,7 +93,7 @@ from curiojax import physics as ph
 from curiojax import shard
 from curiojax.datafile import check_learn_arrays, read_npz
 from curiojax.featurize import N_DIST
-from curiojax.grid import LearnData
+from curiojax.grid import LearnData, memory_budget
 from curiojax.io import device_label, package_versions, savez_atomic
 from curiojax.perception import PerceptionConfig, perceive
 from curiojax.progress import task as progress_task
@@ -101,6 +101,8 @@ from curiojax.scene import KIND_NAMES, Scene, SceneConfig, random_scene, through
 from curiojax.spec import key, validate
 
 FORMAT = "curiojax-dataset/1"
+AUTO_BATCH = 256  # the batch tried first when DataConfig.batch is not set
+DATA_SHARE = 0.75  # of grid.memory_budget() for the data step's buffers; the rest holds the rows built so far
 MAX_DRAW_FACTOR = 2  # at most this many times the requested poses are drawn per split
 SPLITS = ("train", "test")
 ENGINES = ("auto", "mjx", "warp", "c")
@@ -119,8 +121,9 @@ class DataConfig:
 
     train_poses, test_poses: poses kept (unflagged) from the training and the test room. objects: object
     slots of each room; room_size: its side (m); both override `perception.scene`. seed: the random seed.
-    batch: poses per jitted step (memory/speed; it is in the hash, as XLA may round differently at another
-    batch size). engine: who steps the physics: "mjx" (inside the jitted step, on the device), "warp"
+    batch: poses per jitted step, for memory and speed only: pose i is keyed by i alone and computed
+    alone, so the dataset is the same at any batch (not in the hash); None: the largest that fits
+    (`fit_batch`), and a batch that would not fit is lowered. engine: who steps the physics: "mjx" (inside the jitted step, on the device), "warp"
     (the same through MuJoCo Warp, `physics.PhysicsConfig.engine` "warp": needs warp-lang), "c"
     (MuJoCo's C `mj_step` through `mujoco.rollout` on the host's threads, `physics.RolloutEngine`, on
     the model of engine "warp": primitive cylinders) or "auto" (resolved at construction: "c" when JAX's
@@ -139,7 +142,9 @@ class DataConfig:
     objects: int = key(100, "object slots per room", lo=1, hi=10_000)
     room_size: float = key(3.0, "side of the square rooms (m); at least 4 x the largest object", lo=1.0, hi=100.0)
     seed: int = key(0, "rooms, poses and scan noise", lo=0, hi=2**31 - 1)
-    batch: int = key(256, "poses per jitted data step (speed and memory; in the data hash)", lo=1, hi=65_536)
+    batch: int | None = key(None, "poses per jitted data step (speed and memory only: the dataset is the same at "
+                                  "any batch); lowered, with a line saying so, where it would not fit", int, lo=1,
+                            hi=65_536, optional=True, shown=f"not set: the largest that fits, at most {AUTO_BATCH}")
     engine: str = key("auto", 'who steps the physics: `"mjx"` inside the jitted step on the device, `"warp"` '
                       'the same through MuJoCo Warp (needs `pip install warp-lang==1.18.0`), `"c"` C MuJoCo on the '
                       'host\'s cores (`mujoco.rollout` on Warp\'s model, same checks), `"auto"`: `"c"` when JAX '
@@ -185,6 +190,10 @@ class DataConfig:
         """JSON-ready nested dict (tuples as lists)."""
         return json.loads(json.dumps(dataclasses.asdict(self)))
 
+    def identity(self) -> dict:
+        """`to_dict` without what leaves the data unchanged (the batch): what the hash and the file keep."""
+        return {k: v for k, v in self.to_dict().items() if k != "batch"}
+
 
 def _versions() -> dict:
     """The versions of the packages whose code shapes a dataset (in its hash)."""
@@ -207,7 +216,7 @@ def config_hash(cfg: DataConfig) -> str:
     """16 hex digits of SHA-256 over the configuration (sorted JSON), the file format, the versions of
     curiojax, jax, mujoco and mujoco-mjx and the source of the modules that shape the data. Equal
     configurations give equal hashes in any process and on any machine with the same code."""
-    blob = json.dumps({"config": cfg.to_dict(), "format": FORMAT, "versions": _versions(),
+    blob = json.dumps({"config": cfg.identity(), "format": FORMAT, "versions": _versions(),
                        "source": _source_digest()}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -305,9 +314,34 @@ def _label_on_host(pool, eps: ph.Episode) -> ph.Outcome:
     return jax.tree.map(lambda a: shard.gather_rows(a)[:b], out)
 
 
-def _step_for(cfg: DataConfig, labeller, devices=None):
+def _step_for(cfg: DataConfig, batch: int, labeller, devices=None):
     generic = dataclasses.replace(cfg.perception, scene=SceneConfig())  # the step does not read it
-    return _batch_step(generic, cfg.physics, cfg.batch, labeller, cfg.engine, shard.device_list(devices))
+    return _batch_step(generic, cfg.physics, batch, labeller, cfg.engine, shard.device_list(devices))
+
+
+def fit_batch(cfg: DataConfig, scene: Scene, table, labeller=None, devices=None, budget: int | None = None):
+    """(batch, compiled step): `cfg.batch` (not set: AUTO_BATCH, or the larger split's poses if fewer) where the step's buffers, as XLA assigns
+    them (`memory_analysis`), fit DATA_SHARE of `grid.memory_budget()` (or `budget` bytes), else the
+    largest batch that fits (they grow linearly with it), with one line on stderr when a batch the
+    configuration gave is lowered. The dataset does not depend on the batch."""
+    budget = int(DATA_SHARE * memory_budget()) if budget is None else budget
+    want = cfg.batch or min(AUTO_BATCH, max(cfg.train_poses, cfg.test_poses))
+
+    def compiled(b: int):
+        exe = _step_for(cfg, b, labeller, devices).lower(scene, _keys(0)[1]["train"], jnp.int32(0), table).compile()
+        m = exe.memory_analysis()
+        need = 0 if m is None else m.temp_size_in_bytes + m.output_size_in_bytes + m.argument_size_in_bytes
+        return exe, need
+
+    exe, need = compiled(want)
+    if need <= budget:
+        return want, exe
+    b = max(1, want * budget // need)
+    if cfg.batch is not None:
+        print(f"data: batch {want} needs {need / 2**30:.1f} GiB for its step, more than the {budget / 2**30:.1f} "
+              f"GiB this machine gives it; using batch {b} (the dataset is the same at any batch)",
+              file=sys.stderr, flush=True)
+    return b, compiled(b)[0]
 
 
 _draw_room = jax.jit(random_scene, static_argnums=1)
@@ -326,13 +360,12 @@ def _keys(seed: int):
     return dict(zip(SPLITS, jax.random.split(k_rooms))), dict(zip(SPLITS, jax.random.split(k_poses)))
 
 
-def _draw_split(name, step, scene, key, need, cfg: DataConfig, table, progress, n_actions, pool=None,
+def _draw_split(name, step, b: int, scene, key, need, table, progress, n_actions, pool=None,
                 batch_seconds: list | None = None) -> dict:
-    """Runs batches until `need` unflagged poses exist among the first MAX_DRAW_FACTOR * need draws.
+    """Runs batches of b poses until `need` unflagged poses exist among the first MAX_DRAW_FACTOR * need draws.
     Returns the split's host arrays (batch rows concatenated, in draw order). pool: the
     `physics.RolloutEngine` that labels the episodes of engine "c". batch_seconds: gets the wall time
     from the split's start to each batch's rows being on the host."""
-    b = cfg.batch
     max_draws = MAX_DRAW_FACTOR * need
     kept, rejected = [], []  # per batch: dicts of numpy rows
     n_kept = n_rejected = 0
@@ -420,7 +453,8 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
     first_kind) of shape (A,), A = len(cfg.physics.angles_deg), jit/vmap-able. Its qualified name is
     stored, and a cached file of another labeller is rebuilt. progress: one line per batch on stderr.
     timing: filled (when built) with {"train": [...], "test": [...]}: seconds from each split's start to
-    each of its batches on the host (the first batch includes the step's compilation). devices: the
+    each of its batches on the host; "batch": the batch used and "compile_s": the seconds to choose it
+    and compile the step (`fit_batch`). devices: the
     poses of each batch are split over these (default every visible device; `curiojax.shard`).
     """
     digest = config_hash(cfg)
@@ -431,9 +465,9 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
             print(f"data: reusing {path}", file=sys.stderr, flush=True)
         return path
     n_actions = len(cfg.physics.angles_deg)
-    step = _step_for(cfg, labeller, devices)
     table = histogram_table(cfg.perception)
     room_keys, pose_keys = _keys(cfg.seed)
+    step = None
     arrays = {}
     has_kind = None
     on_host = labeller is None and cfg.engine == "c"
@@ -442,8 +476,13 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
         for name, need in zip(SPLITS, (cfg.train_poses, cfg.test_poses)):
             scene = _draw_room(room_keys[name], cfg.perception.scene)
             check_room(scene, name)
+            if step is None:  # both rooms have the same shapes: one compiled step
+                t0 = time.perf_counter()
+                batch, step = fit_batch(cfg, scene, table, labeller, devices)
+                if timing is not None:
+                    timing.update(batch=batch, compile_s=time.perf_counter() - t0)
             seconds = timing.setdefault(name, []) if timing is not None else None
-            rows_of[name] = scene, _draw_split(name, step, scene, pose_keys[name], need, cfg, table, progress,
+            rows_of[name] = scene, _draw_split(name, step, batch, scene, pose_keys[name], need, table, progress,
                                                n_actions, pool, seconds)
     for name in SPLITS:
         scene, rows = rows_of[name]
@@ -471,7 +510,7 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
         for name in SPLITS:
             h = arrays[f"{name}_hist"]
             arrays[f"{name}_hist"] = h if h.dtype == np.float32 else table[h]
-    arrays.update(format=np.array(FORMAT), config_json=np.array(json.dumps(cfg.to_dict(), sort_keys=True)),
+    arrays.update(format=np.array(FORMAT), config_json=np.array(json.dumps(cfg.identity(), sort_keys=True)),
                   config_hash=np.array(digest), labeller=np.array(tag),
                   versions_json=np.array(json.dumps(_versions(), sort_keys=True)),
                   device=np.array(device_label()),

@@ -78,12 +78,15 @@ def test_config_checks_and_hash():
                D.DataConfig(objects=12, room_size=2.0, train_poses=2999)]
     assert len({D.config_hash(c) for c in changed} | {D.config_hash(cfg)}) == len(changed) + 1
     json.dumps(cfg.to_dict())  # JSON-ready
+    # the batch is for memory and speed only: not in the hash, nor in the file's configuration
+    assert D.config_hash(dataclasses.replace(cfg, batch=7)) == D.config_hash(cfg)
+    assert "batch" not in cfg.identity() and cfg.batch is None
 
 
 def test_file_format_and_resampling(fake_path):
     ds = D.load_dataset(fake_path)
     assert fake_path.name == f"{D.config_hash(TINY)}.npz" and ds.config_hash == D.config_hash(TINY)
-    assert ds.config == TINY.to_dict() and ds.labeller.endswith("fake_labeller")
+    assert ds.config == TINY.identity() and ds.labeller.endswith("fake_labeller")
     f = np.load(fake_path, allow_pickle=False)
     grids = 30 * 30
     assert f["train_dist"].shape == (6, grids, 3) and f["train_dist"].dtype == np.float32
@@ -131,7 +134,7 @@ def test_features_round_trip_exactly(fake_path):
     """The stored rows decode to the very float32 features of the step (bit for bit); the stored poses
     are those of the documented keys."""
     ds = D.load_dataset(fake_path)
-    step = D._step_for(TINY, fake_labeller)
+    step = D._step_for(TINY, TINY.batch, fake_labeller)
     table = D.histogram_table(TINY.perception)
     _, pose_keys = D._keys(TINY.seed)
     scene = jax.tree.map(jnp.asarray, ds.train.scene)
@@ -161,7 +164,9 @@ def test_cache_is_reused_and_builds_are_deterministic(fake_path, tmp_path, monke
         m.setattr(D, "_draw_split", lambda *a, **k: pytest.fail("recomputed a cached dataset"))
         assert D.build_dataset(TINY, fake_path.parent, progress=False, labeller=fake_labeller) == fake_path
     assert fake_path.stat().st_mtime_ns == mtime
-    again = D.build_dataset(TINY, tmp_path, progress=False, labeller=fake_labeller)
+    # built again at another batch (3 poses a step, not 4: other batch edges, other resampling turns)
+    again = D.build_dataset(dataclasses.replace(TINY, batch=3), tmp_path, progress=False, labeller=fake_labeller)
+    assert again.name == fake_path.name
     a, b = np.load(fake_path, allow_pickle=False), np.load(again, allow_pickle=False)
     assert sorted(a.files) == sorted(b.files)
     for k in a.files:  # byte for byte (NaN included)
@@ -174,6 +179,20 @@ def test_cache_is_reused_and_builds_are_deterministic(fake_path, tmp_path, monke
     tag = D._labeller_tag(fake_labeller)
     assert D._cached(again, D.config_hash(TINY), tag) and not D._cached(again, D.config_hash(TINY), "mjx")
     assert not D._cached(again, D.config_hash(dataclasses.replace(TINY, seed=1)), tag)
+
+
+def test_a_batch_that_does_not_fit_is_lowered_with_one_line(fake_path, capsys):
+    ds = D.load_dataset(fake_path)
+    scene, table = jax.tree.map(jnp.asarray, ds.train.scene), D.histogram_table(TINY.perception)
+    b, step = D.fit_batch(TINY, scene, table, fake_labeller, budget=2**50)
+    assert b == TINY.batch and capsys.readouterr().err == ""
+    need = step.memory_analysis().temp_size_in_bytes
+    assert need > 0
+    b, step = D.fit_batch(TINY, scene, table, fake_labeller, budget=need // 2)  # the buffers grow with the batch
+    assert 1 <= b < TINY.batch
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"data: batch {TINY.batch} needs ") and f"using batch {b}" in err[0]
+    assert step(scene, D._keys(0)[1]["train"], jnp.int32(0), table)["poses"].shape == (b, 3)
 
 
 def test_too_many_flagged_fails_cleanly(tmp_path, capsys):
