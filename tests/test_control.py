@@ -264,6 +264,10 @@ def test_compare_saves_each_controller_and_resumes(runs, tmp_path, monkeypatch):
     assert (tmp_path / "oracle.npz").exists() and not first["oracle"]["resumed"]
     assert first["oracle"]["pooled"]["steps"] == 2 * CFG.steps
     assert first["oracle"]["objects_pushed"]["per_room"][0] >= 1  # the sphere room: the sphere was pushed
+    fig7 = C.compare_table(first).split("\n\n")[1].splitlines()   # Fig. 7's counts: the sphere driven through
+    assert fig7[0].startswith("| controller | spheres pushed |") and len(fig7) == 3
+    spheres = int(fig7[2].split("|")[2])
+    assert spheres == first["oracle"]["pooled"]["objects_pushed_by_kind"]["sphere"] >= 1
 
     def no_simulation(*a, **k):
         raise AssertionError("a saved controller was simulated again")

@@ -142,4 +142,20 @@ def compare_table(result: dict) -> str:
                     f"{r['distance_per_action']['sd']:.3f} | {pm(r['stalls_against_objects_per_100'])} | "
                     f"{pm(r['no_affordance_per_100'])} | {pm(r['objects_pushed'])} | {p['stalls_per_100']:.2f} | "
                     f"{p['distance_per_action']:.3f} | {p['flagged']} ({p['missed']}, {p['overflow']}) |")
+    return "\n".join(rows) + "\n\n" + fig7_table(result)
+
+
+def fig7_table(result: dict) -> str:
+    """What the paper's Fig. 7 shows, as pooled counts per controller: the objects the robot drove
+    through (spheres and lying cylinders pushed: distinct objects moved), and how often it ran into what
+    it should avoid (stalls whose first contact was a box or an upright cylinder) or what it could have
+    pushed (stalls on spheres or lying cylinders)."""
+    rows = ["| controller | spheres pushed | lying cylinders pushed | stalls on boxes | stalls on upright "
+            "cylinders | stalls on spheres, lying cylinders | boxes, upright cylinders pushed |",
+            "|---|---|---|---|---|---|---|"]
+    for name, r in result.items():
+        stall, push = r["pooled"]["stalls_by_kind"], r["pooled"]["objects_pushed_by_kind"]
+        rows.append(f"| {name} | {push['sphere']} | {push['lying cylinder']} | {stall['box']} | "
+                    f"{stall['upright cylinder']} | {stall['sphere'] + stall['lying cylinder']} | "
+                    f"{push['box'] + push['upright cylinder']} |")
     return "\n".join(rows) + "\n"
