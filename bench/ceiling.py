@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import sys
 import time
 from pathlib import Path
@@ -57,6 +58,7 @@ def main() -> int:
                                    train_accuracy=[round(float(a), 4) for a in fit.train_accuracy],
                                    accuracy=[round(float(a), 4) for a in fit.accuracy]))
         print(json.dumps(result["rows"][-1]), flush=True)
+        result["peak_rss_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
         write_text_atomic(path, json.dumps(result, indent=1) + "\n")
     print(path)
     return 0

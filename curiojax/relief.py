@@ -23,8 +23,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-# Elements of one block of sample-to-set differences (float32: 64 MB).
+# The weight update's samples per block: their (B, 2k, d) differences stay under ~64 MB (float32).
 _BLOCK_ELEMENTS = 1 << 24
+_ROWS, _CHUNK = 128, 512   # the distances' rows and features per step (measured on a 2-core AVX2 CPU)
 
 
 def relieff_weights(X: jax.Array, y: jax.Array, mask: jax.Array | None = None, k: int = 10) -> jax.Array:
@@ -33,6 +34,10 @@ def relieff_weights(X: jax.Array, y: jax.Array, mask: jax.Array | None = None, k
     X: (n, d) float features of the set (padded rows allowed). y: (n,) labels, any two values.
     mask: (n,) bool, the real rows (default: all). k: nearest hits and misses per sample (static).
     Returns (d,) float32 weights in [-1, 1].
+
+    Cost: the n x n distances (n^2 d absolute differences, blocked), then only each sample's k hits and
+    k misses (n 2k d). The distances do not depend on y: vmapped over label vectors (the actions), they
+    are computed once.
     """
     X = jnp.asarray(X, jnp.float32)
     y = jnp.asarray(y)
@@ -46,36 +51,60 @@ def relieff_weights(X: jax.Array, y: jax.Array, mask: jax.Array | None = None, k
     inv_span = jnp.where(span > 0, 1.0 / jnp.where(span > 0, span, 1.0), 0.0)
     Xs = jnp.where(mask[:, None], (X - jnp.where(jnp.isfinite(lo), lo, 0.0)) * inv_span, 0.0)
     n_valid = jnp.maximum(jnp.sum(mask), 1)
-    # Samples go in blocks of B: the (B, n, d) differences stay under ~64 MB and the weight update is
-    # one (B n)-deep contraction, a matmul (with the action axis when y is vmapped), not B matvecs.
-    block = max(1, min(n, _BLOCK_ELEMENTS // (n * X.shape[1])))
-    n_blocks = -(-n // block)
-    rows = jnp.arange(n_blocks * block).reshape(n_blocks, block)
+    dist = manhattan(Xs)
     idx = jnp.arange(n)
 
-    def coef_of(i, dist):
-        """(n,) signed neighbour weights of sample i; 0 for a padded block row or a masked sample."""
-        ic = jnp.minimum(i, n - 1)
-        other = mask & (idx != ic)
-        coef = (_neighbour_coef(dist, other & (y == y[ic]), k, -1.0)
-                + _neighbour_coef(dist, other & (y != y[ic]), k, 1.0))
-        return jnp.where((i < n) & mask[ic], coef, 0.0)
+    def neighbours(i):
+        """(2k,) the indices of sample i's nearest hits then misses, and their signed weights (0: none)."""
+        other = mask & (idx != i)
+        hits, h_coef = _nearest(dist[i], other & (y == y[i]), k, -1.0)
+        misses, m_coef = _nearest(dist[i], other & (y != y[i]), k, 1.0)
+        return jnp.concatenate([hits, misses]), jnp.where(mask[i], jnp.concatenate([h_coef, m_coef]), 0.0)
+
+    near, coef = jax.vmap(neighbours)(idx)                                            # (n, 2k)
+    block = _rows_per_block(n, 2 * k, X.shape[1])
+    rows = jnp.minimum(jnp.arange(-(-n // block) * block), n).reshape(-1, block)  # n: a padded row
 
     def per_block(w, rows):
-        diff = jnp.abs(Xs[jnp.minimum(rows, n - 1)][:, None, :] - Xs[None])   # (B, n, d); independent of y
-        coef = jax.vmap(coef_of)(rows, diff.sum(axis=2))                         # (B, n)
-        return w + jnp.tensordot(coef, diff, 2, precision=jax.lax.Precision.HIGHEST), None
+        r = jnp.minimum(rows, n - 1)
+        c = jnp.where((rows < n)[:, None], coef[r], 0.0)
+        diff = jnp.abs(Xs[r][:, None, :] - Xs[near[r]])                              # (B, 2k, d)
+        return w + jnp.tensordot(c, diff, 2, precision=jax.lax.Precision.HIGHEST), None
 
     w, _ = jax.lax.scan(per_block, jnp.zeros(X.shape[1], jnp.float32), rows)
     return w / n_valid
 
 
-def _neighbour_coef(dist: jax.Array, candidates: jax.Array, k: int, sign: float) -> jax.Array:
-    """(n,) weights sign/count on the (up to) k nearest candidates, 0 elsewhere; all 0 if there are none."""
+def manhattan(Xs: jax.Array) -> jax.Array:
+    """(n, n) Manhattan distances between the rows of Xs (n, d): _ROWS rows against all at a time, the
+    features _CHUNK at a time, so that each chunk's differences are reduced as they are made (n^2 d
+    absolute differences, O(n^2) memory; 30x faster on a CPU than one row's whole differences at once)."""
+    n, d = Xs.shape
+    block, chunks = min(n, _ROWS), -(-d // _CHUNK)
+    Xc = jnp.pad(Xs, ((0, 0), (0, chunks * _CHUNK - d))).reshape(n, chunks, _CHUNK).transpose(1, 0, 2)
+
+    def rows(start):
+        r = jnp.minimum(start + jnp.arange(block), n - 1)
+
+        def chunk(acc, Xk):   # zero padding adds |0 - 0| = 0
+            return acc + jnp.sum(jnp.abs(Xk[r][:, None, :] - Xk[None]), axis=2), None
+
+        return jax.lax.scan(chunk, jnp.zeros((block, n), jnp.float32), Xc)[0]
+
+    return jax.lax.map(rows, jnp.arange(0, -(-n // block) * block, block)).reshape(-1, n)[:n]
+
+
+def _rows_per_block(n: int, per_row: int, d: int) -> int:
+    return max(1, min(n, _BLOCK_ELEMENTS // (per_row * d)))
+
+
+def _nearest(dist: jax.Array, candidates: jax.Array, k: int, sign: float) -> tuple[jax.Array, jax.Array]:
+    """The (up to) k nearest candidates: indices (k,) and weights sign/count (k,), 0 where there is none
+    (ties: lower index first)."""
     neg, nearest = jax.lax.top_k(jnp.where(candidates, -dist, -jnp.inf), k)
     found = jnp.isfinite(neg)
     count = jnp.maximum(found.sum(), 1)
-    return jnp.zeros(dist.shape[0], jnp.float32).at[nearest].add(jnp.where(found, sign / count, 0.0))
+    return nearest, jnp.where(found, sign / count, 0.0).astype(jnp.float32)
 
 
 def top_features(weights: jax.Array, m: int) -> jax.Array:

@@ -59,3 +59,56 @@ def test_one_class_set_prefers_features_constant_within_it():
     X[:, 7] = 1.5
     w = np.asarray(relieff_weights(X, np.ones(30, np.int32), None, 10))
     assert np.all(w <= 0) and w[7] == 0.0 and np.argmax(w) == 7
+
+
+def _weights_before(X, y, mask, k):
+    """The implementation before issue 31 (every sample's differences to the whole set contracted with
+    its signed neighbour weights: twice the n^2 d work): the reference of the gathered update."""
+    from curiojax.relief import _nearest
+    X, y, mask = jnp.asarray(X, jnp.float32), jnp.asarray(y), jnp.asarray(mask, bool)
+    n = X.shape[0]
+    k = max(1, min(int(k), n - 1))
+    lo = jnp.min(jnp.where(mask[:, None], X, jnp.inf), axis=0)
+    span = jnp.max(jnp.where(mask[:, None], X, -jnp.inf), axis=0) - lo
+    inv = jnp.where(span > 0, 1.0 / jnp.where(span > 0, span, 1.0), 0.0)
+    Xs = jnp.where(mask[:, None], (X - jnp.where(jnp.isfinite(lo), lo, 0.0)) * inv, 0.0)
+    idx = jnp.arange(n)
+
+    def one(i):
+        diff = jnp.abs(Xs[i] - Xs)                                   # (n, d)
+        dist, other = diff.sum(axis=1), mask & (idx != i)
+        coef = jnp.zeros(n, jnp.float32)
+        for cand, sign in ((other & (y == y[i]), -1.0), (other & (y != y[i]), 1.0)):
+            near, c = _nearest(dist, cand, k, sign)
+            coef = coef.at[near].add(c)
+        return jnp.where(mask[i], coef @ diff, 0.0)
+
+    return jax.lax.map(one, idx).sum(0) / jnp.maximum(mask.sum(), 1)
+
+
+@pytest.mark.parametrize("n, d, k, padded, n_minority", [(90, 400, 10, 0, None), (70, 300, 10, 13, None),
+                                                         (50, 200, 10, 0, 3), (40, 100, 25, 5, 1)])
+def test_gathered_update_equals_the_full_contraction(n, d, k, padded, n_minority):
+    """Only the k hits and k misses of each sample carry weight: gathering them gives the weights of
+    contracting every sample's differences to the whole set, to float32 rounding, and the same ranking.
+    Offset, all-positive features (ranges in metres) and padded rows included."""
+    X, y = _data(n, d, 5)
+    X = X + 3.0
+    if n_minority is not None:
+        y = np.zeros_like(y)
+        y[:n_minority] = 1
+    mask = np.arange(n) < n - padded
+    X[~mask] = 99.0    # padding must not move anything
+    w = np.asarray(relieff_weights(X, y, mask, k))
+    ref = np.asarray(_weights_before(X, y, mask, k))
+    np.testing.assert_allclose(w, ref, rtol=1e-5, atol=1e-6)
+    m = d // 10
+    assert set(np.argsort(-w, kind="stable")[:m]) == set(np.argsort(-ref, kind="stable")[:m])
+
+
+def test_vmapped_over_label_vectors_shares_the_distances():
+    X, y = _data(60, 150, 2)
+    Y = np.stack([y, 1 - y, (X[:, 0] > 0).astype(np.int32)])
+    w = jax.jit(jax.vmap(lambda t: relieff_weights(X, t, None, 10)))(Y)
+    for a in range(3):
+        np.testing.assert_allclose(np.asarray(w[a]), np.asarray(relieff_weights(X, Y[a], None, 10)), rtol=1e-5, atol=1e-7)
