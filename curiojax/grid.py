@@ -216,8 +216,9 @@ def bytes_per_ordering(data: LearnData, cfg: GridConfig) -> int:
 
 
 def memory_budget() -> int:
-    """Bytes a grid may use: 70% of the device's memory where it says, else a quarter of the host RAM."""
-    stats = jax.devices()[0].memory_stats() or {}
+    """Bytes a grid may use: 70% of the device's memory where it says, else a quarter of the host RAM.
+    The device is this process's first (another process's cannot be asked: `curiojax --distributed`)."""
+    stats = jax.local_devices()[0].memory_stats() or {}
     if "bytes_limit" in stats:
         return int(0.7 * stats["bytes_limit"])
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 4

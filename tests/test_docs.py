@@ -25,3 +25,13 @@ def test_python_block_runs(code):
         m = re.match(r"^(\w[\w.]*\.shape)\s+#\s*(\([\d, ]*\))", line)
         if m:
             assert str(tuple(eval(m.group(1), scope))) == m.group(2)
+
+
+def test_the_front_page_stays_short_and_points_only_inside_the_repository():
+    assert len((ROOT / "README.md").read_text().splitlines()) <= 160
+    import subprocess
+    tracked = subprocess.run(["git", "ls-files", "*.md", "*.sh", "*.py", "*.toml"], cwd=ROOT, capture_output=True,
+                             text=True, check=True).stdout.split()
+    outside = [f for f in tracked if f != "tests/test_docs.py" and (ROOT / f).exists()
+               and "../shared" in (ROOT / f).read_text()]
+    assert outside == []

@@ -3,9 +3,11 @@ import dataclasses
 import math
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from curiojax import grid
 from curiojax.grid import GridConfig, LearnData, Cell, run_grid, summary
 from curiojax.errors import ConfigError
 
@@ -152,3 +154,24 @@ def test_bootstrap_model_matches_svc_under_each_scaling(data, scaling):
             y_t = np.asarray(data.y_test)[a]   # the other scores of the same model, by scikit-learn
             assert abs(float(res.balanced_accuracy[a, o, 0, 0]) - balanced_accuracy_score(y_t, ref.predict(Zt))) <= 0.03
             assert abs(float(res.auc[a, o, 0, 0]) - roc_auc_score(y_t, ref.decision_function(Zt))) <= 0.03
+
+
+def test_public_functions_take_raw_and_typed_keys_with_the_same_draws():
+    from curiojax import batch_svm, scene as sc
+    from curiojax.learner import fit_online
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(60, 4)).astype(np.float32) + 5.0
+    y = (X[:, 0] > 5.0).astype(np.int32)
+    room = lambda k: sc.random_scene(k, sc.SceneConfig(n_objects=8))
+    calls = {
+        "random_scene": room,
+        "random_pose": lambda k: sc.random_pose(k, room(jax.random.key(1))),
+        "place_robot": lambda k: sc.place_robot(k, room(jax.random.key(1))),
+        "ordering_permutations": lambda k: grid.ordering_permutations(k, 3, 10),
+        "fit_online": lambda k: fit_online(jnp.asarray(X), jnp.asarray(y), 10, key=k)[0],
+        **{f"SOLVERS[{b}]": (lambda k, b=b: batch_svm.SOLVERS[b](jnp.asarray(X - 5.0), jnp.asarray(y), 1.0, 1e-3, 50, k).w)
+           for b in batch_svm.SOLVERS},
+    }
+    for name, f in calls.items():
+        for a, b in zip(jax.tree.leaves(f(jax.random.PRNGKey(3))), jax.tree.leaves(f(jax.random.key(3)))):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)

@@ -108,9 +108,15 @@ def test_sweep_files_parse_to_the_paper_cells():
     assert paper.data_kwargs["train_poses"] == 3000 and paper.data_kwargs["test_poses"] == 2000
     assert paper.data_kwargs["objects"] == 100 and paper.learn.orderings == 10
     assert paper.learn.checkpoints == (100, 250, 400) and paper.learn.n_select == 2500
-    quick = config.load(ROOT / "sweeps/quick.toml")
-    assert quick.learn.cells == paper.learn.cells       # the same protocol, smaller
-    assert max(s.n_bootstrap for s in quick.learn.cells) < quick.data_kwargs["train_poses"]
+    quick = config.load(ROOT / "sweeps/quick.toml")  # the main job: the learnable world, small
+    learnable_world = dict(config.load(ROOT / "sweeps/learnable.toml").data)
+    world = ("density", "room_size", "wall_margin", "turn_clearance", "rolling_mass", "blocking_mass")
+    assert {k: quick.data_kwargs[k] for k in world} == {k: learnable_world[k] for k in world}
+    assert max(s.n_bootstrap for s in quick.learn.cells) < quick.data_kwargs["train_poses"] // 4
+    from curiojax import findings   # its report tests the bootstrap-size claim and curiosity against none
+    claims = {c.name for c in findings.paper_claims(list(quick.learn.cells), list(quick.learn.checkpoints),
+                                                    quick.learn.ceiling)}
+    assert {"bootstrap_10_below_25", "curiosity_helps"} <= claims
     dense = config.load(ROOT / "sweeps/dense.toml")
     assert dense.data_kwargs == paper.data_kwargs and dense.learn.orderings == 100
     assert len(dense.learn.cells) == 200 and dense.learn.cells == scale.DENSE.cells  # bench scale's grid
