@@ -121,7 +121,7 @@ def test_sweep_files_parse_to_the_paper_cells():
     assert dense.data_kwargs == paper.data_kwargs and dense.learn.orderings == 100
     assert len(dense.learn.cells) == 200 and dense.learn.cells == scale.DENSE.cells  # bench scale's grid
     sparse = config.load(ROOT / "sweeps/objects40.toml")
-    assert sparse.data_kwargs["objects"] == 40 and sparse.learn.scaling == "minmax"
+    assert sparse.data_kwargs["objects"] == 40 and sparse.learn.scaling == "pool"   # the learner's default
     assert sparse.learn.cells == paper.learn.cells[:-1]                     # the paper's cells, no LASVM
     learnable = config.load(ROOT / "sweeps/learnable.toml")   # the calibrated world, the paper's protocol
     assert learnable.learn == paper.learn and learnable.data_kwargs["train_poses"] == 3000
