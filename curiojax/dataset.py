@@ -121,9 +121,11 @@ class DataConfig:
 
     train_poses, test_poses: poses kept (unflagged) from the training and the test room. objects: object
     slots of each room; room_size: its side (m); both override `perception.scene`. seed: the random seed.
-    batch: poses per jitted step, for memory and speed only: pose i is keyed by i alone and computed
-    alone, so the dataset is the same at any batch (not in the hash); None: the largest that fits
-    (`fit_batch`), and a batch that would not fit is lowered. engine: who steps the physics: "mjx" (inside the jitted step, on the device), "warp"
+    batch: poses per jitted step, for memory and speed: pose i is keyed by i alone, so its features,
+    labels and poses are the same at any batch (not in the hash; measured at batches 40, 108, 125). Known
+    defect: with engine "c" the continuous outcomes (displacement, first_travel) can differ at float
+    rounding, as the episodes are built in the batched step. None: the largest that fits (`fit_batch`),
+    and a batch that would not fit is lowered. engine: who steps the physics: "mjx" (inside the jitted step, on the device), "warp"
     (the same through MuJoCo Warp, `physics.PhysicsConfig.engine` "warp": needs warp-lang), "c"
     (MuJoCo's C `mj_step` through `mujoco.rollout` on the host's threads, `physics.RolloutEngine`, on
     the model of engine "warp": primitive cylinders) or "auto" (resolved at construction: "c" when JAX's
@@ -142,8 +144,8 @@ class DataConfig:
     objects: int = key(100, "object slots per room", lo=1, hi=10_000)
     room_size: float = key(3.0, "side of the square rooms (m); at least 4 x the largest object", lo=1.0, hi=100.0)
     seed: int = key(0, "rooms, poses and scan noise", lo=0, hi=2**31 - 1)
-    batch: int | None = key(None, "poses per jitted data step (speed and memory only: the dataset is the same at "
-                                  "any batch); lowered, with a line saying so, where it would not fit", int, lo=1,
+    batch: int | None = key(None, "poses per jitted data step (speed and memory: features and labels are the same "
+                                  "at any batch); lowered, with a line saying so, where it would not fit", int, lo=1,
                             hi=65_536, optional=True, shown=f"not set: the largest that fits, at most {AUTO_BATCH}")
     engine: str = key("auto", 'who steps the physics: `"mjx"` inside the jitted step on the device, `"warp"` '
                       'the same through MuJoCo Warp (needs `pip install warp-lang==1.18.0`), `"c"` C MuJoCo on the '
@@ -339,7 +341,7 @@ def fit_batch(cfg: DataConfig, scene: Scene, table, labeller=None, devices=None,
     b = max(1, want * budget // need)
     if cfg.batch is not None:
         print(f"data: batch {want} needs {need / 2**30:.1f} GiB for its step, more than the {budget / 2**30:.1f} "
-              f"GiB this machine gives it; using batch {b} (the dataset is the same at any batch)",
+              f"GiB this machine gives it; using batch {b} (the features and labels are the same at any batch)",
               file=sys.stderr, flush=True)
     return b, compiled(b)[0]
 
