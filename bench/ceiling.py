@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import sys
 import time
 from pathlib import Path
@@ -22,7 +21,7 @@ import jax
 import numpy as np
 
 from curiojax import config, dataset, sweep
-from curiojax.io import device_info, write_text_atomic
+from curiojax.io import device_info, peak_rss_gib, write_text_atomic
 
 
 def main() -> int:
@@ -58,7 +57,7 @@ def main() -> int:
                                    train_accuracy=[round(float(a), 4) for a in fit.train_accuracy],
                                    accuracy=[round(float(a), 4) for a in fit.accuracy]))
         print(json.dumps(result["rows"][-1]), flush=True)
-        result["peak_rss_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+        result["peak_rss_gib"] = peak_rss_gib()
         write_text_atomic(path, json.dumps(result, indent=1) + "\n")
     print(path)
     return 0

@@ -25,8 +25,8 @@ def compare(a_path: str, b_path: str) -> dict:
     differ = [k for k in data if k not in b.files or a[k].dtype != b[k].dtype or a[k].shape != b[k].shape
               or a[k].tobytes() != b[k].tobytes()]
     digest = hashlib.sha256(b"".join(a[k].tobytes() for k in data)).hexdigest()
-    provenance = {k: [str(a[k]) if k in a.files else None, str(b[k]) if k in b.files else None]
-                  for k in PROVENANCE if (str(a[k]) if k in a.files else None) != (str(b[k]) if k in b.files else None)}
+    text = lambda f, k: str(f[k]) if k in f.files else None   # noqa: E731
+    provenance = {k: [text(a, k), text(b, k)] for k in PROVENANCE if text(a, k) != text(b, k)}
     return {"a": str(a_path), "b": str(b_path), "arrays": len(data),
             "missing_in_b": sorted(set(data) - set(b.files)), "extra_in_b": sorted(set(b.files) - set(a.files)),
             "differ": differ, "identical": not differ and set(a.files) == set(b.files),

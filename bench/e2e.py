@@ -23,7 +23,6 @@ T_START = time.perf_counter()
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import hashlib  # noqa: E402
-import resource  # noqa: E402
 import json  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -36,13 +35,9 @@ import numpy as np  # noqa: E402
 from curiojax import compile_cache, config, dataset, report, sweep  # noqa: E402
 from curiojax.io import device_info  # noqa: E402
 from curiojax.grid import run_grid  # noqa: E402
-from curiojax.io import write_text_atomic  # noqa: E402
+from curiojax.io import peak_rss_gib, write_text_atomic  # noqa: E402
 
 TARGET_S = 60.0  # the target: the whole paper, data included, on one H100
-
-
-def _peak_rss_gib() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
 
 def _first_batch_excess(seconds: list[float]) -> float | None:
@@ -115,13 +110,13 @@ def main() -> int:
     data = ds.learn_data()
     stats = dataset.label_stats(ds)
     t_data = time.perf_counter() - t0
-    rss = {"data": _peak_rss_gib()}
+    rss = {"data": peak_rss_gib()}
 
     t0 = time.perf_counter()
     sweep.run_sweep(cfg, data, out, data_id=f"dataset:{dataset.config_hash(dcfg)}", label_stats=stats,
                     timings=dict(data_s=t_data))
     t_sweep = time.perf_counter() - t0
-    rss["sweep"] = _peak_rss_gib()
+    rss["sweep"] = peak_rss_gib()
     t0 = time.perf_counter()
     report.make_report(out)
     t_report = time.perf_counter() - t0

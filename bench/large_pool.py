@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import resource
 import subprocess
 import sys
 import tempfile
@@ -20,6 +19,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from curiojax.io import peak_rss_gib
 
 ROOT = Path(__file__).resolve().parents[1]
 TOML = """[learn]
@@ -68,7 +69,7 @@ def main() -> int:
         child = subprocess.run([sys.executable, "-m", "curiojax.cli", "sweep", str(toml), "--dataset", str(data),
                                 "--out", str(out)], cwd=ROOT, capture_output=True, text=True)
         wall = time.perf_counter() - t0
-        peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20
+        peak = peak_rss_gib(children=True)
         if child.returncode != 0:
             print(child.stderr[-2000:], file=sys.stderr)
             return child.returncode

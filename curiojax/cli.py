@@ -18,7 +18,7 @@ seven actions, an online SVM that interacts only where it is unsure (curiosity),
 Fig. 5 / Fig. 6 sweeps with a report.
 
 Start with the main job, which builds a small dataset, runs the sweep and writes figures and a report
-to results/quick/ (about two minutes on a laptop's CPU):
+to results/quick/ (about two minutes on two CPU cores):
 
     curiojax run sweeps/quick.toml
 

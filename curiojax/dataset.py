@@ -97,7 +97,7 @@ from curiojax.grid import LearnData, memory_budget
 from curiojax.io import device_label, package_versions, savez_atomic
 from curiojax.perception import PerceptionConfig, perceive
 from curiojax.progress import task as progress_task
-from curiojax.scene import KIND_NAMES, Scene, SceneConfig, random_scene, through_walls
+from curiojax.scene import KIND_NAMES, WALL_TOLERANCE, Scene, SceneConfig, random_scene, through_walls
 from curiojax.spec import key, validate
 
 FORMAT = "curiojax-dataset/1"
@@ -125,12 +125,12 @@ class DataConfig:
     labels and poses are the same at any batch (not in the hash; measured at batches 40, 108, 125). Known
     defect: with engine "c" the continuous outcomes (displacement, first_travel) can differ at float
     rounding, as the episodes are built in the batched step. None: the largest that fits (`fit_batch`),
-    and a batch that would not fit is lowered. engine: who steps the physics: "mjx" (inside the jitted step, on the device), "warp"
-    (the same through MuJoCo Warp, `physics.PhysicsConfig.engine` "warp": needs warp-lang), "c"
-    (MuJoCo's C `mj_step` through `mujoco.rollout` on the host's threads, `physics.RolloutEngine`, on
-    the model of engine "warp": primitive cylinders) or "auto" (resolved at construction: "c" when JAX's
-    default backend is the CPU, else "mjx"); the resolved engine is in the hash. physics: the labels
-    (`physics.PhysicsConfig`); engine "mjx" and "warp" set physics.engine.
+    and a batch that would not fit is lowered. engine: who steps the physics: "mjx" (inside the jitted
+    step, on the device), "warp" (the same through MuJoCo Warp, `physics.PhysicsConfig.engine` "warp":
+    needs warp-lang), "c" (MuJoCo's C `mj_step` through `mujoco.rollout` on the host's threads,
+    `physics.RolloutEngine`, on the model of engine "warp": primitive cylinders) or "auto" (resolved at
+    construction: "c" when JAX's default backend is the CPU, else "mjx"); the resolved engine is in the
+    hash. physics: the labels (`physics.PhysicsConfig`); engine "mjx" and "warp" set physics.engine.
     density: objects per m² (sets objects from room_size). wall_margin, turn_clearance: how the robot is
     set down (`scene.RobotConfig`). rolling_mass, blocking_mass: per-kind masses (`PhysicsConfig`). These
     world knobs change the robot's and the physics' values only where set (not 0 / None).
@@ -322,15 +322,17 @@ def _step_for(cfg: DataConfig, batch: int, labeller, devices=None):
 
 
 def fit_batch(cfg: DataConfig, scene: Scene, table, labeller=None, devices=None, budget: int | None = None):
-    """(batch, compiled step): `cfg.batch` (not set: AUTO_BATCH, or the larger split's poses if fewer) where the step's buffers, as XLA assigns
-    them (`memory_analysis`), fit DATA_SHARE of `grid.memory_budget()` (or `budget` bytes), else the
-    largest batch that fits (they grow linearly with it), with one line on stderr when a batch the
-    configuration gave is lowered. The dataset does not depend on the batch."""
+    """(batch, compiled step): `cfg.batch` (not set: AUTO_BATCH, or the larger split's poses if fewer)
+    where the step's buffers, as XLA assigns them (`memory_analysis`), fit DATA_SHARE of
+    `grid.memory_budget()` (or `budget` bytes), else the largest batch that fits (they grow linearly
+    with it), with one line on stderr when a batch the configuration gave is lowered. The features and
+    labels do not depend on the batch."""
     budget = int(DATA_SHARE * memory_budget()) if budget is None else budget
     want = cfg.batch or min(AUTO_BATCH, max(cfg.train_poses, cfg.test_poses))
 
     def compiled(b: int):
-        exe = _step_for(cfg, b, labeller, devices).lower(scene, _keys(0)[1]["train"], jnp.int32(0), table).compile()
+        key = jax.random.PRNGKey(0)  # any raw key: only its shape and dtype are compiled for
+        exe = _step_for(cfg, b, labeller, devices).lower(scene, key, jnp.int32(0), table).compile()
         m = exe.memory_analysis()
         need = 0 if m is None else m.temp_size_in_bytes + m.output_size_in_bytes + m.argument_size_in_bytes
         return exe, need
@@ -353,7 +355,7 @@ def check_room(scene: Scene, name: str) -> None:
     """Refuse a room with an object through a wall (physics would start it in penetration); the rooms
     `random_scene` draws keep `SceneConfig.gap` from the walls, so this guards a change to it."""
     past = float(jnp.max(through_walls(scene)))
-    check(past <= 1e-6, f"the {name} room", "free of objects reaching through its walls",
+    check(past <= WALL_TOLERANCE, f"the {name} room", "free of objects reaching through its walls",
           f"an object {past:.3g} m through")
 
 
@@ -364,7 +366,7 @@ def _keys(seed: int):
 
 def _draw_split(name, step, b: int, scene, key, need, table, progress, n_actions, pool=None,
                 batch_seconds: list | None = None) -> dict:
-    """Runs batches of b poses until `need` unflagged poses exist among the first MAX_DRAW_FACTOR * need draws.
+    """Runs batches of b poses until `need` unflagged poses exist among its first MAX_DRAW_FACTOR * need draws.
     Returns the split's host arrays (batch rows concatenated, in draw order). pool: the
     `physics.RolloutEngine` that labels the episodes of engine "c". batch_seconds: gets the wall time
     from the split's start to each batch's rows being on the host."""
@@ -456,8 +458,8 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
     stored, and a cached file of another labeller is rebuilt. progress: one line per batch on stderr.
     timing: filled (when built) with {"train": [...], "test": [...]}: seconds from each split's start to
     each of its batches on the host; "batch": the batch used and "compile_s": the seconds to choose it
-    and compile the step (`fit_batch`). devices: the
-    poses of each batch are split over these (default every visible device; `curiojax.shard`).
+    and compile the step (`fit_batch`). devices: the poses of each batch are split over these (default
+    every visible device; `curiojax.shard`).
     """
     digest = config_hash(cfg)
     tag = _labeller_tag(labeller, cfg.engine)
@@ -469,25 +471,24 @@ def build_dataset(cfg: DataConfig, cache_dir: str | Path = "results/cache", prog
     n_actions = len(cfg.physics.angles_deg)
     table = histogram_table(cfg.perception)
     room_keys, pose_keys = _keys(cfg.seed)
-    step = None
+    scenes = {name: _draw_room(room_keys[name], cfg.perception.scene) for name in SPLITS}
+    for name, scene in scenes.items():
+        check_room(scene, name)
+    t0 = time.perf_counter()
+    batch, step = fit_batch(cfg, scenes["train"], table, labeller, devices)  # both rooms: the same shapes
+    if timing is not None:
+        timing.update(batch=batch, compile_s=time.perf_counter() - t0)
     arrays = {}
     has_kind = None
     on_host = labeller is None and cfg.engine == "c"
     with ph.RolloutEngine(cfg.physics) if on_host else contextlib.nullcontext() as pool:
         rows_of = {}
         for name, need in zip(SPLITS, (cfg.train_poses, cfg.test_poses)):
-            scene = _draw_room(room_keys[name], cfg.perception.scene)
-            check_room(scene, name)
-            if step is None:  # both rooms have the same shapes: one compiled step
-                t0 = time.perf_counter()
-                batch, step = fit_batch(cfg, scene, table, labeller, devices)
-                if timing is not None:
-                    timing.update(batch=batch, compile_s=time.perf_counter() - t0)
             seconds = timing.setdefault(name, []) if timing is not None else None
-            rows_of[name] = scene, _draw_split(name, step, batch, scene, pose_keys[name], need, table, progress,
-                                               n_actions, pool, seconds)
+            rows_of[name] = _draw_split(name, step, batch, scenes[name], pose_keys[name], need, table, progress,
+                                        n_actions, pool, seconds)
     for name in SPLITS:
-        scene, rows = rows_of[name]
+        scene, rows = scenes[name], rows_of[name]
         has_kind = "first_kind" in rows
         s = jax.tree.map(np.asarray, scene)
         arrays.update({

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import os
 import platform
+import resource
 import sys
 import tempfile
 from importlib import metadata
@@ -126,6 +127,11 @@ def device_info() -> dict:
     dev = jax.devices()[0]
     return {"platform": dev.platform, "device_kind": dev.device_kind, "device_count": jax.device_count(),
             "host_cpus": os.cpu_count(), "jax": jax.__version__, "python": platform.python_version()}
+
+
+def peak_rss_gib(children: bool = False) -> float:
+    """This process's peak resident memory so far (GiB; `ru_maxrss`), or its waited-for children's."""
+    return resource.getrusage(resource.RUSAGE_CHILDREN if children else resource.RUSAGE_SELF).ru_maxrss / 2**20
 
 
 def device_label() -> str:

@@ -62,7 +62,7 @@ def relieff_weights(X: jax.Array, y: jax.Array, mask: jax.Array | None = None, k
         return jnp.concatenate([hits, misses]), jnp.where(mask[i], jnp.concatenate([h_coef, m_coef]), 0.0)
 
     near, coef = jax.vmap(neighbours)(idx)                                            # (n, 2k)
-    block = _rows_per_block(n, 2 * k, X.shape[1])
+    block = max(1, min(n, _BLOCK_ELEMENTS // (2 * k * X.shape[1])))
     rows = jnp.minimum(jnp.arange(-(-n // block) * block), n).reshape(-1, block)  # n: a padded row
 
     def per_block(w, rows):
@@ -92,10 +92,6 @@ def manhattan(Xs: jax.Array) -> jax.Array:
         return jax.lax.scan(chunk, jnp.zeros((block, n), jnp.float32), Xc)[0]
 
     return jax.lax.map(rows, jnp.arange(0, -(-n // block) * block, block)).reshape(-1, n)[:n]
-
-
-def _rows_per_block(n: int, per_row: int, d: int) -> int:
-    return max(1, min(n, _BLOCK_ELEMENTS // (per_row * d)))
 
 
 def _nearest(dist: jax.Array, candidates: jax.Array, k: int, sign: float) -> tuple[jax.Array, jax.Array]:

@@ -164,6 +164,9 @@ def footprint_radius(scene: Scene) -> jax.Array:
     return jnp.sqrt(hx ** 2 + hy ** 2) + rho
 
 
+WALL_TOLERANCE = 1e-6  # m: an object touching a wall is inside (float32 rounding of its numbers)
+
+
 def through_walls(scene: Scene) -> jax.Array:
     """(N,) how far (m) each object's footprint reaches past the nearest wall; <= 0 inside the room,
     -inf for an empty slot. Physics would start such an object in penetration with the wall."""

@@ -21,7 +21,8 @@ import numpy as np
 
 from curiojax.errors import ConfigError, check
 from curiojax.io import write_text_atomic
-from curiojax.scene import BOX, CYLINDER, LYING_CYLINDER, SPHERE, RobotConfig, Scene, footprint_clear, through_walls
+from curiojax.scene import (BOX, CYLINDER, LYING_CYLINDER, SPHERE, WALL_TOLERANCE, RobotConfig, Scene, footprint_clear,
+                            through_walls)
 
 _JSON_KINDS = {"box": BOX, "sphere": SPHERE, "cylinder": CYLINDER}
 _F32_MAX = float(np.finfo(np.float32).max)
@@ -29,7 +30,6 @@ _F32_MAX = float(np.finfo(np.float32).max)
 _footprint_clear = jax.jit(footprint_clear, static_argnums=(2, 3))
 
 
-_WALL_TOLERANCE = 1e-6  # m: an object touching a wall is inside (float32 rounding of the file's numbers)
 _OBJECT_KEYS = ("kind", "size", "xy", "yaw", "lying")
 _SIZES = {"box": (3, "a list of 3 positive numbers (m): edges along x, y, z"),
           "sphere": (1, "a list of 1 positive number (m): the diameter"),
@@ -136,15 +136,20 @@ def objects_through_walls(scene: Scene) -> list[str]:
     """One line per object of a scene file whose footprint reaches through a wall, naming it by its
     path (`objects[i]`: slot i is the file's i-th object); empty when every object is inside."""
     past = np.asarray(through_walls(scene))
-    return [f"objects[{i}] reaches {past[i]:.3g} m through a wall" for i in np.flatnonzero(past > _WALL_TOLERANCE)]
+    return [f"objects[{i}] reaches {past[i]:.3g} m through a wall" for i in np.flatnonzero(past > WALL_TOLERANCE)]
+
+
+def through_walls_phrase(scene: Scene) -> str | None:
+    """`objects_through_walls` in one phrase: the first, and how many more; None when there is none."""
+    bad = objects_through_walls(scene)
+    return None if not bad else bad[0] + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else "")
 
 
 def check_inside_walls(scene: Scene, field: str = "--scene") -> None:
     """Refuse (ConfigError) a scene with an object through a wall: physics would start it in penetration."""
-    bad = objects_through_walls(scene)
+    bad = through_walls_phrase(scene)
     if bad:
-        raise ConfigError(f"{field}: {bad[0]}" + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else "")
-                          + "; physics would start it in penetration: move it inside the room")
+        raise ConfigError(f"{field}: {bad}; physics would start it in penetration: move it inside the room")
 
 
 def scene_to_dict(scene: Scene) -> dict:

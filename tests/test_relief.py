@@ -106,7 +106,7 @@ def test_gathered_update_equals_the_full_contraction(n, d, k, padded, n_minority
     assert set(np.argsort(-w, kind="stable")[:m]) == set(np.argsort(-ref, kind="stable")[:m])
 
 
-def test_vmapped_over_label_vectors_shares_the_distances():
+def test_vmapped_over_label_vectors_equals_one_label_vector_at_a_time():
     X, y = _data(60, 150, 2)
     Y = np.stack([y, 1 - y, (X[:, 0] > 0).astype(np.int32)])
     w = jax.jit(jax.vmap(lambda t: relieff_weights(X, t, None, 10)))(Y)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import os
-import resource
+import resource  # not curiojax.io.peak_rss_gib: measure() runs against a baseline package too
 import subprocess
 import sys
 import tempfile

@@ -33,10 +33,9 @@ def main(args) -> int:
         if args.pose is None:
             raise ConfigError("--pose X Y YAW must be given with --scene")
         scene = scene_json.load_scene(args.scene)
-        through = scene_json.objects_through_walls(scene)
+        through = scene_json.through_walls_phrase(scene)
         if through:  # the scanner draws such scenes as they are (its tests use them); physics refuses them
-            print(f"curiojax scan: warning: {through[0]}" + (f" (and {len(through) - 1} more)" if len(through) > 1
-                                                            else "") + "; scanned as given", file=sys.stderr)
+            print(f"curiojax scan: warning: {through}; scanned as given", file=sys.stderr)
         if not scene_json.check_pose(scene, args.pose, allow_overlap=args.allow_overlap):
             print("curiojax scan: warning: the robot's footprint at this pose overlaps an object or a wall",
                   file=sys.stderr)
