@@ -103,6 +103,7 @@ from curiojax.spec import key, validate
 FORMAT = "curiojax-dataset/1"
 AUTO_BATCH = 256  # the batch tried first when DataConfig.batch is not set
 DATA_SHARE = 0.75  # of grid.memory_budget() for the data step's buffers; the rest holds the rows built so far
+EPISODE_CHUNK = 8  # poses whose episodes are set up side by side (`_batch_step`)
 MAX_DRAW_FACTOR = 2  # at most this many times the requested poses are drawn per split
 SPLITS = ("train", "test")
 ENGINES = ("auto", "mjx", "warp", "c")
@@ -122,9 +123,8 @@ class DataConfig:
     train_poses, test_poses: poses kept (unflagged) from the training and the test room. objects: object
     slots of each room; room_size: its side (m); both override `perception.scene`. seed: the random seed.
     batch: poses per jitted step, for memory and speed: pose i is keyed by i alone, so its features,
-    labels and poses are the same at any batch (not in the hash; measured at batches 40, 108, 125). Known
-    defect: with engine "c" the continuous outcomes (displacement, first_travel) can differ at float
-    rounding, as the episodes are built in the batched step. None: the largest that fits (`fit_batch`),
+    labels, poses and outcomes are the same at any batch (not in the hash; the C engine's episodes are set
+    up `EPISODE_CHUNK` poses at a time for that). None: the largest that fits (`fit_batch`),
     and a batch that would not fit is lowered. engine: who steps the physics: "mjx" (inside the jitted
     step, on the device), "warp" (the same through MuJoCo Warp, `physics.PhysicsConfig.engine` "warp":
     needs warp-lang), "c" (MuJoCo's C `mj_step` through `mujoco.rollout` on the host's threads,
@@ -272,13 +272,29 @@ def _batch_step(perception: PerceptionConfig, physics: ph.PhysicsConfig, batch: 
         row = {"poses": pose, "present": here.valid, "feats": feats, "dist": grids[:, :N_DIST],
                "hist": counts.astype(count_dtype), "exact": jnp.all(table[counts] == hist),
                "uncertified_rays": info.uncertified_rays, "inexact_rays": info.inexact_rays}
-        if on_host:
-            row["episodes"] = jax.vmap(ph.make_episode, in_axes=(None, None, 0, None))(here, pose, angles, physics)
-        else:
+        if not on_host:
             row.update(_label_row(label(here, pose)))
+        return row, here
+
+    def episodes(here: Scene, poses: jax.Array) -> ph.Episode:
+        """(B, A) episodes of B poses, EPISODE_CHUNK poses side by side (the last chunk padded): XLA's
+        vectorised float code rounds by the shape it runs at (the objects' quaternions moved with the
+        batch), and a pose's episodes must not depend on how many poses its batch holds."""
+        b = poses.shape[0]
+        more = -b % EPISODE_CHUNK
+        pad = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], more, 0)]).reshape(  # noqa: E731
+            (-1, EPISODE_CHUNK) + x.shape[1:])
+        per_pose = jax.vmap(ph.make_episode, in_axes=(None, None, 0, None))
+        eps = jax.lax.map(lambda hp: jax.vmap(per_pose, in_axes=(0, 0, None, None))(*hp, angles, physics),
+                          jax.tree.map(pad, (here, poses)))
+        return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:])[:b], eps)
+
+    def rows(scene: Scene, keys: jax.Array, table: jax.Array) -> dict:
+        row, here = jax.vmap(one, in_axes=(None, 0, None))(scene, keys, table)
+        if on_host:
+            row["episodes"] = episodes(here, row["poses"])
         return row
 
-    rows = jax.vmap(one, in_axes=(None, 0, None))
     padded = batch
     if len(devices) > 1:
         padded = shard.shares(batch, len(devices)) * len(devices)

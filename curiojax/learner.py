@@ -65,6 +65,10 @@ _HI = jax.lax.Precision.HIGHEST
 # The solvers stop at half the tolerance: F is updated step by step in float32, and the violation of the
 # model as kept (F recomputed from alpha) must still be within tol.
 _TARGET = 0.5
+# Runs per group of a checkpoint's finishing steps, by platform (others: every run at once). A CPU's step
+# costs its runs' work, so one run at a time is fastest there (measured: docs/design.md, "Speed"); an
+# accelerator's is launch-bound, so its runs step together.
+FINISH_GROUP = {"cpu": 1}
 
 
 @jax.tree_util.register_dataclass
@@ -412,6 +416,7 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
     part = lambda tree, rows: jax.tree.map(lambda x: x[rows], tree)   # noqa: E731
     rows_r = jnp.arange(R)
     m = boot.w.shape[1]
+    group_size = min(R, FINISH_GROUP.get(jax.default_backend(), R))
 
     lanes_o, tau_o = part(lanes, ordered), tau[ordered]
 
@@ -452,22 +457,41 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
             reading = jnp.any(live[ordered] & ~c["wait"])
         return ~reading | (jnp.any(waiting) & (2 * jnp.sum(waiting) >= jnp.sum(live)))
 
-    def reprocess(state, alpha, F, on, budget):
-        """REPROCESS steps for the runs `on` until the violation < tol, at most `budget` (R,) each; then w,
-        F and b from alpha."""
-        used = jnp.arange(L)[None] < state.count[:, None]
-
+    def steps(alpha, F, k, s, K, used, on, budget):
+        """REPROCESS steps for the runs `on` (leading axis: any number of runs) until the violation <
+        tol, at most `budget` each (k: the steps already taken); (alpha, F, k)."""
         def need(carry):
             alpha, F, k = carry
-            return on & (viol(alpha, state.s, F, used) >= _TARGET * cfg.tol) & (k < budget)
+            return on & (viol(alpha, s, F, used) >= _TARGET * cfg.tol) & (k < budget)
 
         def body(carry):
             alpha, F, k = carry
             go = need(carry)
-            a2, F2 = step(alpha, state.s, F, state.K, used)
+            a2, F2 = step(alpha, s, F, K, used)
             return jnp.where(go[:, None], a2, alpha), jnp.where(go[:, None], F2, F), k + go
 
-        alpha, F, _ = jax.lax.while_loop(lambda c: jnp.any(need(c)), body, (alpha, F, jnp.zeros(R, jnp.int32)))
+        return jax.lax.while_loop(lambda c: jnp.any(need(c)), body, (alpha, F, k))
+
+    def reprocess(state, alpha, F, on, budget):
+        """REPROCESS steps for the runs `on` until the violation < tol, at most `budget` (R,) each; then w,
+        F and b from alpha. Every run takes its first cfg.reprocess steps side by side; the runs with a
+        larger budget (a checkpoint's) that still violate go on in gathered groups (`FINISH_GROUP`), so
+        that on a CPU a few finishing runs do not step all R (each run's steps are the same either way)."""
+        used = jnp.arange(L)[None] < state.count[:, None]
+        s, K = state.s, state.K
+        alpha, F, k = steps(alpha, F, jnp.zeros(R, jnp.int32), s, K, used, on, jnp.minimum(budget, cfg.reprocess))
+        if max(cfg.finish, cfg.reprocess) > cfg.reprocess:
+            rest = on & (k < budget) & (viol(alpha, s, F, used) >= _TARGET * cfg.tol)
+
+            def group(carry):
+                alpha, F, k, rest = carry
+                idx = jnp.nonzero(rest, size=group_size, fill_value=R)[0]    # R: a padding row, dropped
+                g = jnp.minimum(idx, R - 1)
+                a_g, F_g, k_g = steps(alpha[g], F[g], k[g], s[g], K[g], used[g], idx < R, budget[g])
+                put = lambda x, v: x.at[idx].set(v, mode="drop")                 # noqa: E731
+                return put(alpha, a_g), put(F, F_g), put(k, k_g), put(rest, jnp.zeros(group_size, bool))
+
+            alpha, F, k, _ = jax.lax.while_loop(lambda c: jnp.any(c[3]), group, (alpha, F, k, rest))
         new = refresh(dataclasses.replace(state, alpha=alpha, F=F))
         return jax.tree.map(lambda a, b: jnp.where(on.reshape((R,) + (1,) * (a.ndim - 1)), a, b), new, state)
 

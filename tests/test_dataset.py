@@ -284,3 +284,18 @@ def test_a_built_dataset_file_is_a_sweep_dataset_too(fake_path, tmp_path):
     ds = D.load_dataset(fake_path)
     assert np.array_equal(np.asarray(prep.data.X_train), ds.X_train) and np.array_equal(np.asarray(prep.data.y_test), ds.y_test)
     assert prep.data_id.startswith("file:") and prep.label_stats is None
+
+
+def test_c_engine_episodes_do_not_depend_on_the_batch():
+    """The C engine's episodes are set up in the jitted step (for the host to step): a pose's episodes,
+    float for float, must not depend on how many poses its batch holds (XLA's vectorised float code
+    rounds by shape; before the fix 17% of the paper world's displacements moved when the batch did)."""
+    cfg = D.DataConfig(train_poses=16, test_poses=4, objects=30, room_size=3.0, engine="c")   # no physics runs
+    rooms, poses = D._keys(cfg.seed)
+    scene = D._draw_room(rooms["train"], cfg.perception.scene)
+    table = D.histogram_table(cfg.perception)
+    whole = D._step_for(cfg, 16, None)(scene, poses["train"], jnp.int32(0), table)["episodes"]
+    step = D._step_for(cfg, 5, None)
+    parts = [step(scene, poses["train"], jnp.int32(s), table)["episodes"] for s in range(0, 16, 5)]
+    for a, *b in zip(jax.tree.leaves(whole), *map(jax.tree.leaves, parts)):
+        assert np.asarray(a).tobytes() == np.concatenate(b)[:16].tobytes()

@@ -76,6 +76,20 @@ def test_a_key_that_is_not_one_is_refused_in_one_line(data):
         run_grid(data, CFG, 7)
 
 
+def test_finishing_in_groups_steps_each_run_as_all_together(data, result, monkeypatch):
+    """A CPU finishes a checkpoint's models one gathered run at a time (`learner.FINISH_GROUP`); every
+    run stepping side by side, as an accelerator does, must give the same arrays, bit for bit."""
+    from curiojax import learner
+    assert learner.FINISH_GROUP.get(jax.default_backend(), 10**6) < len(SETTINGS)
+    monkeypatch.setitem(learner.FINISH_GROUP, jax.default_backend(), 10**6)
+    jax.clear_caches()   # the grid is traced again with the new group size
+    together = run_grid(data, CFG, jax.random.key(7))
+    monkeypatch.undo()
+    jax.clear_caches()
+    for a, b in zip(jax.tree.leaves(result), jax.tree.leaves(together)):
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.xfail(strict=False, reason=(
     "known defect since the converged learner (issue 29): a run's float rounding depends on how many runs "
     "share its chunk, and the curiosity band's and LASVM's near-ties then send curious and lasvm runs down "
