@@ -384,6 +384,37 @@ def violation(state: SVMState, cfg: SVMConfig) -> jax.Array:
     return DUALS[cfg.bias].violation(state.alpha, state.s, state.F, used, cfg.C)
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class _Reading:
+    """`stream`'s reading carry. done, n_used: (R,) whether a run has ended, the candidates it has used;
+    for the O runs that read an ordering (None when none does): p (O,) its position, wait (O,) whether
+    its candidate waits for a label, z (O, m) that candidate's features."""
+
+    done: jax.Array
+    n_used: jax.Array
+    p: jax.Array | None
+    wait: jax.Array | None
+    z: jax.Array | None
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class _Learning:
+    """`stream`'s loop carry. reading: `_Reading`; state: the R runs' `SVMState`; consumed_at (R, L): the
+    candidates used when each slot was labelled; snaps (R, Q, L), bias (R, Q), violation (R, Q): the
+    checkpoints' models as learnt; used (A', n): the candidates each of the A' LASVM runs has drawn
+    (None without LASVM runs)."""
+
+    reading: _Reading
+    state: SVMState
+    consumed_at: jax.Array
+    snaps: jax.Array
+    bias: jax.Array
+    violation: jax.Array
+    used: jax.Array | None
+
+
 def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: jax.Array, key: jax.Array,
            checkpoints: tuple[int, ...], cfg: SVMConfig) -> StreamResult:
     """R runs of the selection rule over their orderings, each from its bootstrap model (its stream
@@ -433,28 +464,28 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
             return picks[j], Zq[j], n_free > 0
         return jax.vmap(one)(lanes, w, b, used, keys)
 
-    def read(state, c):
+    def read(state, r: _Reading) -> _Reading:
         """Every searching run of an ordering reads its next candidate: a hit waits to be labelled, a
         miss moves on, the end of the ordering ends the run."""
-        done, p, wait = c["done"], c["p"], c["wait"]
+        done, p, wait = r.done, r.p, r.wait
         on = ~done[ordered] & ~wait & (p < n)
         zq = look(lanes_o, pool, jnp.minimum(p, n - 1))
         fq = jnp.einsum("rm,rm->r", state.w[ordered], zq, precision=_HI) + state.b[ordered]
         hit = on & (~curious | (jnp.abs(fq) < tau_o))
         p = jnp.where(on & ~hit, p + 1, p)
         ended = on & ~hit & (p >= n)
-        return dict(c, p=p, wait=wait | hit, z=jnp.where(hit[:, None], zq, c["z"]),
-                    done=done.at[ordered].set(done[ordered] | ended),
-                    n_used=c["n_used"].at[ordered].set(jnp.where(ended, n, c["n_used"][ordered])))
+        return _Reading(done=done.at[ordered].set(done[ordered] | ended),
+                        n_used=r.n_used.at[ordered].set(jnp.where(ended, n, r.n_used[ordered])),
+                        p=p, wait=wait | hit, z=jnp.where(hit[:, None], zq, r.z))
 
-    def ready(c):
+    def ready(r: _Reading):
         """Whether to label now: half of the running runs wait (LASVM's always do), or none can read on."""
-        live = ~c["done"]
+        live = ~r.done
         waiting = jnp.zeros(R, bool).at[active].set(live[active])
         reading = jnp.zeros((), bool)
         if ordered.size:
-            waiting = waiting.at[ordered].set(c["wait"])
-            reading = jnp.any(live[ordered] & ~c["wait"])
+            waiting = waiting.at[ordered].set(r.wait)
+            reading = jnp.any(live[ordered] & ~r.wait)
         return ~reading | (jnp.any(waiting) & (2 * jnp.sum(waiting) >= jnp.sum(live)))
 
     def steps(alpha, F, k, s, K, used, on, budget):
@@ -504,80 +535,80 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
         alpha, F = jnp.where(on[:, None], alpha, state.alpha), jnp.where(on[:, None], F, state.F)
         return reprocess(state, alpha, F, on, budget)
 
-    def learn(c):
+    def learn(c: _Learning) -> _Learning:
         """Every waiting run labels its candidate (LASVM's pick theirs now), in one batched step."""
-        state, done = c["state"], c["done"]
-        z, p, on, n_used = jnp.zeros((R, m), jnp.float32), jnp.zeros(R, jnp.int32), jnp.zeros(R, bool), c["n_used"]
+        r, state, used = c.reading, c.state, c.used
+        done = r.done
+        z, p, on, n_used = jnp.zeros((R, m), jnp.float32), jnp.zeros(R, jnp.int32), jnp.zeros(R, bool), r.n_used
         if ordered.size:
-            z, p = z.at[ordered].set(c["z"]), p.at[ordered].set(c["p"])
-            on = on.at[ordered].set(c["wait"])
-            n_used = n_used.at[ordered].set(jnp.where(c["wait"], c["p"] + 1, n_used[ordered]))
+            z, p = z.at[ordered].set(r.z), p.at[ordered].set(r.p)
+            on = on.at[ordered].set(r.wait)
+            n_used = n_used.at[ordered].set(jnp.where(r.wait, r.p + 1, n_used[ordered]))
         if active.size:
             live = ~done[active]
             # a run's t-th draw from its own key: independent of when the other runs label
             keys = jax.vmap(jax.random.fold_in)(key[active], state.count[active] - nb[active])
-            q, zq, ok = pick(state.w[active], state.b[active], part(lanes, active), c["used"], keys)
+            q, zq, ok = pick(state.w[active], state.b[active], part(lanes, active), used, keys)
             take = live & ok
             z, p = z.at[active].set(zq), p.at[active].set(q)
             on = on.at[active].set(take)
             n_used = n_used.at[active].add(take)
             done = done.at[active].set(done[active] | (live & ~ok))
             rows = jnp.arange(active.size)
-            c = dict(c, used=c["used"].at[rows, q].set(c["used"][rows, q] | take))
+            used = used.at[rows, q].set(used[rows, q] | take)
         state, slot = admit(state, z, sign(lanes, pool, jnp.minimum(p, n - 1)), p, on)
         state = solve(state, on)
         # the model of a checkpoint's interaction, kept as it is learnt
         q = jnp.minimum(jnp.searchsorted(ckpt, state.count), n_q - 1)
         hit = on & (ckpt[q] == state.count)
         v = viol(state.alpha, state.s, state.F, jnp.arange(L)[None] < state.count[:, None])
-        c = dict(c, snaps=c["snaps"].at[rows_r, q].set(jnp.where(hit[:, None], state.alpha, c["snaps"][rows_r, q])),
-                 bias=c["bias"].at[rows_r, q].set(jnp.where(hit, state.b, c["bias"][rows_r, q])),
-                 violation=c["violation"].at[rows_r, q].set(jnp.where(hit, v, c["violation"][rows_r, q])),
-                 consumed_at=c["consumed_at"].at[rows_r, slot].set(jnp.where(on, n_used, c["consumed_at"][rows_r, slot])),
-                 state=state, n_used=n_used, done=done | (state.count >= top))
+        done = done | (state.count >= top)
+        r = dataclasses.replace(r, n_used=n_used, done=done)
         if ordered.size:   # a run whose ordering ends with its candidate ends with it
-            q = jnp.where(c["wait"], c["p"] + 1, c["p"])
-            c = dict(c, p=q, wait=jnp.zeros_like(c["wait"]), done=c["done"].at[ordered].set(c["done"][ordered] | (q >= n)))
-        return c
-
-    def going(c):
-        return jnp.any(~c["done"])
+            q_o = jnp.where(r.wait, r.p + 1, r.p)
+            r = dataclasses.replace(r, p=q_o, wait=jnp.zeros_like(r.wait),
+                                    done=done.at[ordered].set(done[ordered] | (q_o >= n)))
+        return _Learning(
+            reading=r, state=state, used=used,
+            snaps=c.snaps.at[rows_r, q].set(jnp.where(hit[:, None], state.alpha, c.snaps[rows_r, q])),
+            bias=c.bias.at[rows_r, q].set(jnp.where(hit, state.b, c.bias[rows_r, q])),
+            violation=c.violation.at[rows_r, q].set(jnp.where(hit, v, c.violation[rows_r, q])),
+            consumed_at=c.consumed_at.at[rows_r, slot].set(jnp.where(on, n_used, c.consumed_at[rows_r, slot])))
 
     # Runs do not wait on each other to read: each reads on while its candidate is unlabelled (the inner
     # loop, whose carry holds no slots), and the labelling, the costly step batched over all runs, comes
     # once `ready`. A run's own sequence of steps does not depend on the others.
-    keys_read = ("done", "n_used", "p", "wait", "z")
-
-    def body(c):
+    def body(c: _Learning) -> _Learning:
         if ordered.size:
-            state = c["state"]
-            sub = jax.lax.while_loop(lambda rc: ~ready(rc), lambda rc: read(state, rc), {k: c[k] for k in keys_read})
-            c = dict(c, **sub)
+            state = c.state
+            c = dataclasses.replace(c, reading=jax.lax.while_loop(lambda r: ~ready(r), lambda r: read(state, r),
+                                                                  c.reading))
         return learn(c)
 
     boot_violation = viol(boot.alpha, boot.s, boot.F, jnp.arange(L)[None] < nb[:, None])
-    init = dict(state=boot, n_used=nb, done=nb >= top, consumed_at=jnp.zeros((R, L), jnp.int32),
-                snaps=jnp.broadcast_to(boot.alpha[:, None], (R, n_q, L)),
-                bias=jnp.broadcast_to(boot.b[:, None], (R, n_q)),
-                violation=jnp.broadcast_to(boot_violation[:, None], (R, n_q)))
-    if ordered.size:
-        init.update(p=nb[ordered], wait=jnp.zeros(ordered.size, bool), z=jnp.zeros((ordered.size, m), jnp.float32))
-    if active.size:
-        init["used"] = jnp.arange(n)[None] < nb[active][:, None]
-    out = jax.lax.while_loop(going, body, init)
+    o = ordered.size > 0
+    init = _Learning(
+        reading=_Reading(done=nb >= top, n_used=nb, p=nb[ordered] if o else None,
+                         wait=jnp.zeros(ordered.size, bool) if o else None,
+                         z=jnp.zeros((ordered.size, m), jnp.float32) if o else None),
+        state=boot, consumed_at=jnp.zeros((R, L), jnp.int32),
+        snaps=jnp.broadcast_to(boot.alpha[:, None], (R, n_q, L)), bias=jnp.broadcast_to(boot.b[:, None], (R, n_q)),
+        violation=jnp.broadcast_to(boot_violation[:, None], (R, n_q)),
+        used=jnp.arange(n)[None] < nb[active][:, None] if active.size else None)
+    out = jax.lax.while_loop(lambda c: jnp.any(~c.reading.done), body, init)
     # A run whose pool ran out before its last checkpoint: its final model, scored there, is finished too.
-    final, count = out["state"], out["state"].count
+    final, count = out.state, out.state.count
     short = count < top
     final = reprocess(final, final.alpha, final.F, short, jnp.full(R, max(cfg.finish, cfg.reprocess)))
     final_violation = viol(final.alpha, final.s, final.F, jnp.arange(L)[None] < count[:, None])
     reached = ckpt[None] <= count[:, None]
-    at_ckpt = jnp.take_along_axis(out["consumed_at"], jnp.clip(ckpt - 1, 0, L - 1)[None].repeat(R, 0), axis=1)
+    at_ckpt = jnp.take_along_axis(out.consumed_at, jnp.clip(ckpt - 1, 0, L - 1)[None].repeat(R, 0), axis=1)
     consumed = jnp.where(ckpt[None] <= nb[:, None], nb[:, None], at_ckpt)
-    return StreamResult(snapshots=jnp.where(reached[..., None], out["snaps"], final.alpha[:, None]),
-                        bias=jnp.where(reached, out["bias"], final.b[:, None]),
-                        violation=jnp.where(reached, out["violation"], final_violation[:, None]), reached=reached,
-                        consumed=jnp.where(reached, consumed, out["n_used"][:, None]), interactions=count,
-                        candidates=out["n_used"], final=final)
+    return StreamResult(snapshots=jnp.where(reached[..., None], out.snaps, final.alpha[:, None]),
+                        bias=jnp.where(reached, out.bias, final.b[:, None]),
+                        violation=jnp.where(reached, out.violation, final_violation[:, None]), reached=reached,
+                        consumed=jnp.where(reached, consumed, out.reading.n_used[:, None]), interactions=count,
+                        candidates=out.reading.n_used, final=final)
 
 
 def fit_online(X: jax.Array, y: jax.Array, n_bootstrap: int, tau: float = 0.5, rule: str = "curious",
