@@ -19,6 +19,9 @@ import sys
 import time
 from pathlib import Path
 
+from curiojax.data.config import DataConfig
+from curiojax.data.file import load_dataset
+
 GRID = dict(density=(30 / 9, 45 / 9), turn_clearance=(0.0, 0.3), rolling_mass=(None, 10.0))
 
 
@@ -60,14 +63,15 @@ def main() -> int:
     grid = args.grid
     import jax
 
-    from curiojax import audit, config
-    from curiojax import dataset as D
-    from curiojax.io import device_info, write_text_atomic
+    from curiojax import audit
+    from curiojax.experiment import config
+    from curiojax.data import build as D
+    from curiojax.infra.io import device_info, write_text_atomic
     learn = config.LearnConfig()
     rows = []
     for values in itertools.product(*grid.values()):
         knobs = dict(zip(grid, values))
-        cfg = D.DataConfig(train_poses=args.train, test_poses=args.test, room_size=3.0, batch=50, **knobs)
+        cfg = DataConfig(train_poses=args.train, test_poses=args.test, room_size=3.0, batch=50, **knobs)
         t0 = time.perf_counter()
         path = D.build_dataset(cfg, args.cache, progress=False)
         t_data = time.perf_counter() - t0
@@ -75,7 +79,7 @@ def main() -> int:
         if args.only_data:
             continue
         acfg = audit.AuditConfig(repeat_poses=32)
-        result = audit.run_audit(D.load_dataset(path), learn, cfg.physics, acfg, jax.random.key(0))
+        result = audit.run_audit(load_dataset(path), learn, cfg.physics, acfg, jax.random.key(0))
         rows.append({"knobs": knobs, "objects": cfg.objects, "dataset": str(path), "data_s": round(t_data, 1),
                      "audit_s": round(time.perf_counter() - t0 - t_data, 1), "summary": summary(result),
                      "audit": result})

@@ -5,7 +5,7 @@ C, scaling "none" or "pool").
     python bench/ceiling.py DATASET.npz [--config sweeps/paper.toml] [--passes 1000 10000] [--json FILE]
 
 The ceiling's two stages are timed apart (each run once, its compilation included): ReliefF on the whole
-pool picks each action's m features (`sweep.ceiling_features`, once), then `sweep.ceiling_fit` solves
+pool picks each action's m features (`ceiling_features`, once), then `ceiling_fit` solves
 the actions side by side for each budget: seconds, passes made, whether it
 converged, the duality gap, train and test accuracy. Writes results/bench/ceiling-<config name>-<platform>.json.
 """
@@ -20,8 +20,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from curiojax import config, dataset, sweep
-from curiojax.io import device_info, peak_rss_gib, write_text_atomic
+from curiojax.data.file import load_dataset
+from curiojax.experiment import config
+from curiojax.experiment.ceiling import ceiling_features, ceiling_fit
+from curiojax.experiment.tables import majority_rate
+from curiojax.infra.io import device_info, peak_rss_gib, write_text_atomic
 
 
 def main() -> int:
@@ -32,7 +35,7 @@ def main() -> int:
     ap.add_argument("--json")
     args = ap.parse_args()
     cfg = config.load(args.config)
-    data = dataset.load_dataset(args.dataset).learn_data()
+    data = load_dataset(args.dataset).learn_data()
     learn = cfg.learn
     actions = tuple(range(data.y_train.shape[0]))
     m = min(learn.n_select, data.X_train.shape[1])
@@ -41,14 +44,14 @@ def main() -> int:
     result = dict(benchmark="ceiling", dataset=str(args.dataset), config=args.config, device=info,
                   n=int(data.X_train.shape[0]), n_test=int(data.X_test.shape[0]), d=int(data.X_train.shape[1]),
                   m=m, neighbours=learn.neighbours, scaling=learn.scaling, C=learn.C,
-                  majority=[round(float(a), 4) for a in sweep.majority_rate(data, actions)], rows=[])
+                  majority=[round(float(a), 4) for a in majority_rate(data, actions)], rows=[])
     t0 = time.perf_counter()
-    tops = jax.block_until_ready(sweep.ceiling_features(data.X_train, data.y_train, learn.neighbours, m))
+    tops = jax.block_until_ready(ceiling_features(data.X_train, data.y_train, learn.neighbours, m))
     result["relief_s"] = time.perf_counter() - t0
     print(json.dumps(dict(relief_s=result["relief_s"])), flush=True)
     for passes in args.passes:
         t0 = time.perf_counter()
-        fit = jax.block_until_ready(sweep.ceiling_fit(data.X_train, data.y_train, data.X_test, data.y_test, tops,
+        fit = jax.block_until_ready(ceiling_fit(data.X_train, data.y_train, data.X_test, data.y_test, tops,
                                                       learn.svm(), learn.scaling, passes))
         result["rows"].append(dict(passes=passes, solver_s=time.perf_counter() - t0,
                                    converged=np.asarray(fit.converged).tolist(),

@@ -5,6 +5,7 @@
 For each score, how many entries changed, by how much at most and on average, and which cells.
 """
 import csv, json, sys
+
 import numpy as np
 def rows(p):
     with open(p) as f:

@@ -16,8 +16,8 @@ def main() -> int:
     p.add_argument("worlds", nargs="+", help="NAME=audit.json (or a calibration JSON: its first point)")
     p.add_argument("--out", default="results/worlds")
     args = p.parse_args()
-    from curiojax import plots
-    from curiojax.io import save_figure
+    from curiojax.experiment import plots
+    from curiojax.infra.io import save_figure
     audits = {}
     for item in args.worlds:
         name, path = item.split("=", 1)

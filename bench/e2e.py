@@ -32,10 +32,16 @@ from pathlib import Path  # noqa: E402
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from curiojax import compile_cache, config, dataset, report, sweep  # noqa: E402
-from curiojax.io import device_info  # noqa: E402
-from curiojax.grid import run_grid  # noqa: E402
-from curiojax.io import peak_rss_gib, write_text_atomic  # noqa: E402
+from curiojax.data import build as dataset  # noqa: E402
+from curiojax.data.config import config_hash  # noqa: E402
+from curiojax.data.file import load_dataset  # noqa: E402
+from curiojax.data.stats import label_stats  # noqa: E402
+from curiojax.experiment import config, report, sweep  # noqa: E402
+from curiojax.experiment.ceiling import batch_ceiling  # noqa: E402
+from curiojax.experiment.prepare import data_config  # noqa: E402
+from curiojax.infra import compile_cache  # noqa: E402
+from curiojax.infra.io import device_info, peak_rss_gib, write_text_atomic  # noqa: E402
+from curiojax.learning.grid import run_grid  # noqa: E402
 
 TARGET_S = 60.0  # the target: the whole paper, data included, on one H100
 
@@ -101,19 +107,19 @@ def main() -> int:
     json_path = Path(args.json or f"results/bench/{cfg.name}-{info['platform']}.json")
 
     t0 = time.perf_counter()
-    dcfg = sweep.data_config(cfg)
+    dcfg = data_config(cfg)
     if args.engine:
         dcfg = dataclasses.replace(dcfg, engine=args.engine)
     batches: dict = {}
     path = dataset.build_dataset(dcfg, cache_dir=cache, progress=True, timing=batches)
-    ds = dataset.load_dataset(path)
+    ds = load_dataset(path)
     data = ds.learn_data()
-    stats = dataset.label_stats(ds)
+    stats = label_stats(ds)
     t_data = time.perf_counter() - t0
     rss = {"data": peak_rss_gib()}
 
     t0 = time.perf_counter()
-    sweep.run_sweep(cfg, data, out, data_id=f"dataset:{dataset.config_hash(dcfg)}", label_stats=stats,
+    sweep.run_sweep(cfg, data, out, data_id=f"dataset:{config_hash(dcfg)}", label_stats=stats,
                     timings=dict(data_s=t_data))
     t_sweep = time.perf_counter() - t0
     rss["sweep"] = peak_rss_gib()
@@ -142,7 +148,7 @@ def main() -> int:
     ceiling_first = parts.get("ceiling")
     if learn.ceiling and not args.no_warm:
         t0 = time.perf_counter()
-        sweep.batch_ceiling(data, actions, gcfg.n_select, learn.neighbours, learn.svm(), gcfg.scaling,
+        batch_ceiling(data, actions, gcfg.n_select, learn.neighbours, learn.svm(), gcfg.scaling,
                             learn.ceiling_passes)
         ceiling_warm = time.perf_counter() - t0
 
@@ -155,7 +161,7 @@ def main() -> int:
     result = {"benchmark": "end-to-end", "config": str(args.config), "device": info,
               "data": {"train": int(data.X_train.shape[0]), "test": int(data.X_test.shape[0]),
                        "features": int(data.X_train.shape[1]), "actions": int(data.y_train.shape[0]),
-                       "engine": dcfg.engine, "batch": batches.get("batch"), "config_hash": dataset.config_hash(dcfg)},
+                       "engine": dcfg.engine, "batch": batches.get("batch"), "config_hash": config_hash(dcfg)},
               "grid": {"cells": len(gcfg.cells), "orderings": gcfg.orderings, "m": gcfg.n_select},
               "wall_s": {"imports": t_imports, "data": t_data, "sweep": t_sweep, "report": t_report,
                          "total": total},

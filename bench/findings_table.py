@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from curiojax.report import METRIC_NAMES as NAMES
+from curiojax.experiment.report import METRIC_NAMES as NAMES
 
 
 def cell(c) -> str:

@@ -5,9 +5,9 @@ import sys
 import jax
 import numpy as np
 
-from curiojax import scene as sc
-from curiojax.mjcf import reference_ranges
-from curiojax.scanner import ScannerConfig, grid_world_directions, scan_raw, sensor_origin
+from curiojax.perception.scanner import ScannerConfig, grid_world_directions, scan_raw, sensor_origin
+from curiojax.world import scene as sc
+from curiojax.world.mjcf import reference_ranges
 
 cfg = ScannerConfig(noise=0.0)
 worst, rows = 0.0, []

@@ -6,7 +6,7 @@ import time
 import jax
 
 from curiojax.benchmarks.scan import rooms_and_poses
-from curiojax.scanner import ScannerConfig, scan_raw
+from curiojax.perception.scanner import ScannerConfig, scan_raw
 
 scenes, poses = rooms_and_poses(256)
 base = ScannerConfig(noise=0.0)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from curiojax.io import peak_rss_gib
+from curiojax.infra.io import peak_rss_gib
 
 ROOT = Path(__file__).resolve().parents[1]
 TOML = """[learn]
@@ -55,7 +55,7 @@ def main() -> int:
     ap.add_argument("--tag", default="cpu")
     args = ap.parse_args()
     from sklearn.datasets import make_classification
-    from curiojax.io import device_info, write_text_atomic
+    from curiojax.infra.io import device_info, write_text_atomic
     X, y = make_classification(n_samples=args.n + 2000, n_features=args.features, n_informative=20,
                                n_redundant=10, flip_y=0.05, random_state=0)
     with tempfile.TemporaryDirectory() as tmp:

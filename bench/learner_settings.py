@@ -1,6 +1,6 @@
 """The learner's settings side by side on one dataset: scaling x bias x REPROCESS budget.
 
-Runs the grid (`curiojax.grid.run_grid`) with the cells (curious, n_bootstrap, inf) and (curious,
+Runs the grid (`curiojax.learning.grid.run_grid`) with the cells (curious, n_bootstrap, inf) and (curious,
 n_bootstrap, 0.5) for each setting `SCALING:BIAS:REPROCESS[:FINISH]` and records, per checkpoint, the mean
 test accuracy of both cells, the KKT violations of their models (median, max, the share within tol) and
 the grid's seconds. The batch SVMs on the same samples are `curiojax bench online`'s job.
@@ -19,9 +19,9 @@ import time
 import jax
 import numpy as np
 
-from curiojax import grid
 from curiojax.benchmarks import online
-from curiojax.io import device_info, package_versions, write_text_atomic
+from curiojax.infra.io import device_info, package_versions, write_text_atomic
+from curiojax.learning import grid
 
 CHECKPOINTS = (100, 250, 400)
 

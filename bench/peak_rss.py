@@ -18,7 +18,7 @@ import subprocess
 import sys
 import time
 
-from curiojax.io import device_info, write_text_atomic
+from curiojax.infra.io import device_info, write_text_atomic
 
 # The helper: runs one command and prints its children's peak RSS, so that each figure is its own.
 _HELPER = ("import resource, subprocess, sys; rc = subprocess.call(sys.argv[1:]); "

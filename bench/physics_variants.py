@@ -10,7 +10,7 @@ import numpy as np
 
 from curiojax import physics as ph
 from curiojax.benchmarks.physics import episodes
-from curiojax.io import device_info
+from curiojax.infra.io import device_info
 
 out_path, batch = sys.argv[1], int(sys.argv[2])
 rows, ref = [], None

@@ -4,8 +4,8 @@ difference and whether each action's top-m features are the same set.
 
     python bench/relief_speed.py DATASET.npz [--config sweeps/paper.toml] [--baseline REV] [--json FILE]
 
-The baseline's `curiojax/relief.py` is read from git (`git show REV:curiojax/relief.py`) and imported on
-its own. Writes results/bench/relief-<config name>-<platform>.json.
+The baseline's ReliefF module is read from git (`git show REV:curiojax/learning/relief.py`, or
+`curiojax/relief.py` before the stage folders) and imported on its own. Writes results/bench/relief-<config name>-<platform>.json.
 """
 from __future__ import annotations
 
@@ -22,14 +22,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from curiojax import config, dataset, relief
-from curiojax.io import device_info, write_text_atomic
+from curiojax.data.file import load_dataset
+from curiojax.experiment import config
+from curiojax.infra.io import device_info, write_text_atomic
+from curiojax.learning import relief
 
 BASELINE = "d9ae025"   # the last revision whose ReliefF contracted every sample's differences to the whole set
 
 
 def _baseline(rev: str):
-    src = subprocess.run(["git", "show", f"{rev}:curiojax/relief.py"], capture_output=True, text=True, check=True).stdout
+    for where in ("curiojax/learning/relief.py", "curiojax/relief.py"):
+        got = subprocess.run(["git", "show", f"{rev}:{where}"], capture_output=True, text=True)
+        if got.returncode == 0:
+            break
+    got.check_returncode()
+    src = got.stdout
     path = Path(tempfile.mkdtemp()) / "relief_baseline.py"
     path.write_text(src)
     spec = importlib.util.spec_from_file_location("relief_baseline", path)
@@ -53,7 +60,7 @@ def main() -> int:
     ap.add_argument("--json")
     args = ap.parse_args()
     cfg = config.load(args.config)
-    data = dataset.load_dataset(args.dataset).learn_data()
+    data = load_dataset(args.dataset).learn_data()
     X, Y = jnp.asarray(data.X_train), jnp.asarray(data.y_train)
     k, m = cfg.learn.neighbours, min(cfg.learn.n_select, X.shape[1])
     w_new, s_new = _timed(relief, X, Y, k)

@@ -6,10 +6,11 @@ import argparse
 import importlib
 import sys
 
-from curiojax import __version__, compile_cache
-from curiojax.errors import ConfigError
+from curiojax import __version__
 from curiojax.commands.bench import NAMES as BENCHMARKS
-from curiojax.grid import SCALINGS, GridConfig
+from curiojax.infra import compile_cache
+from curiojax.infra.errors import ConfigError
+from curiojax.learning.grid_config import GridConfig, SCALINGS
 
 DESCRIPTION = """\
 Reproduces and sweeps Ugur et al., "Curiosity-driven learning of traversability affordance on a mobile
@@ -46,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"curiojax {__version__}")
     parser.add_argument("--distributed", action="store_true",
                         help="multi-host: call jax.distributed.initialize() first, with the three options below "
-                             "or, left out, what SLURM / Open MPI / TPU give it (see curiojax/shard.py)")
+                             "or, left out, what SLURM / Open MPI / TPU give it (see curiojax/infra/shard.py)")
     parser.add_argument("--coordinator", help="with --distributed: HOST:PORT of process 0")
     parser.add_argument("--num-processes", type=int, help="with --distributed: processes in all")
     parser.add_argument("--process-id", type=int, help="with --distributed: this process's index")
@@ -197,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.distributed:
-        from curiojax import shard
+        from curiojax.infra import shard
         given = dict(coordinator_address=args.coordinator, num_processes=args.num_processes,
                      process_id=args.process_id)
         shard.initialize_distributed(**{k: v for k, v in given.items() if v is not None})

@@ -13,7 +13,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 def main() -> int:
     pid, n, port, cache = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4]
     jax.distributed.initialize(coordinator_address=f"127.0.0.1:{port}", num_processes=n, process_id=pid)
-    from curiojax import dataset as D
+    from curiojax.data import build as D
     from test_shard import DIST
     assert jax.process_count() == n and len(jax.devices()) == n
     print(D.build_dataset(DIST, cache, progress=False))

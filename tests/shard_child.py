@@ -14,9 +14,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 
 from curiojax import cli  # noqa: E402
-from curiojax import dataset as D  # noqa: E402
-from curiojax.grid import GridConfig, Cell, run_grid  # noqa: E402
-from curiojax.datafile import load_learn_npz  # noqa: E402
+from curiojax.data import build as D  # noqa: E402
+from curiojax.data.config import DataConfig  # noqa: E402
+from curiojax.data.file import load_learn_npz  # noqa: E402
+from curiojax.learning.grid import run_grid  # noqa: E402
+from curiojax.learning.grid_config import Cell, GridConfig  # noqa: E402
 from test_dataset import TINY, fake_labeller  # noqa: E402
 
 
@@ -32,7 +34,7 @@ def main() -> int:
     grid_equal = all(np.array_equal(np.asarray(a), np.asarray(b))
                      for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(many)))
     # batch 6 over 4 devices: padded to 8 in the step
-    cfg_data = D.DataConfig(**{**TINY.__dict__, "batch": 6})
+    cfg_data = DataConfig(**{**TINY.__dict__, "batch": 6})
     paths = [D.build_dataset(cfg_data, Path(cache) / name, progress=False, labeller=fake_labeller, devices=d)
              for name, d in (("one", devices[:1]), ("many", devices))]
     with np.load(paths[0]) as f, np.load(paths[1]) as g:

@@ -5,9 +5,11 @@ import json
 import jax
 import numpy as np
 import pytest
-
-from curiojax import audit, cli, config
 from test_dataset import TINY, fake_path  # noqa: F401 (the module fixture: a built dataset)
+
+from curiojax import audit, cli
+from curiojax.data.file import load_dataset
+from curiojax.experiment import config
 
 
 @pytest.fixture(scope="module")
@@ -40,8 +42,7 @@ def test_the_ladder_reads_what_each_rung_can(planted, tmp_path):
 def test_full_ladder_of_a_built_dataset(fake_path):  # noqa: F811
     """Oracle and repeatability need the rooms: a built dataset has them. Its labels are the fake
     labeller's, so only the shapes and ranges are checked here (the oracle itself: tests/test_oracle.py)."""
-    from curiojax import dataset as D
-    ds = D.load_dataset(fake_path)
+    ds = load_dataset(fake_path)
     learn = config.parse("[learn]\nn_select = 50\n").learn
     cfg = audit.AuditConfig(repeat_poses=2, probe=audit.ProbeConfig(steps=50, eval_every=10))
     result = audit.run_audit(ds, learn, TINY.physics, cfg, jax.random.key(1))

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from curiojax import batch_svm
+from curiojax.learning import batch_svm
 
 C = 1.0
 
@@ -351,6 +351,6 @@ def test_free_one_class():
 
 
 def test_solvers_by_bias():
-    from curiojax import learner
+    from curiojax.learning import learner
     assert batch_svm.SOLVERS == {"regularised": batch_svm.fit, "free": batch_svm.fit_free}
     assert batch_svm.SOLVERS[learner.SVMConfig().bias] is batch_svm.fit_free

@@ -8,9 +8,10 @@ import jax
 import numpy as np
 import pytest
 
-from curiojax import cli, grid
+from curiojax import cli
 from curiojax.benchmarks import online
-from curiojax.grid import LearnData
+from curiojax.data.file import LearnData
+from curiojax.learning import grid
 
 N_POOL, N_TEST, D, NB, KS, M = 300, 200, 30, 20, (40, 80), 10
 

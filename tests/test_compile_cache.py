@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from curiojax import compile_cache
+from curiojax.infra import compile_cache
 
 SWEEP = """\
 [learn]

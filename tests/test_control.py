@@ -12,12 +12,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from curiojax.errors import ConfigError
-from curiojax import control as C
-from curiojax import dataset as D
-from curiojax import physics as ph
-from curiojax import scene as sc
+from curiojax import control as C, physics as ph
 from curiojax.control import comparison
+from curiojax.data.config import DataConfig
+from curiojax.infra.errors import ConfigError
+from curiojax.world import scene as sc
 
 CFG = C.WanderConfig(steps=2, physics=ph.PhysicsConfig(slots=(1, 1, 0)))
 ROOM = 2.0
@@ -323,7 +322,7 @@ def test_wander_world_comes_from_a_sweep_file(tmp_path, capsys):
     got = wander._world(argparse.Namespace(world=str(world), objects=100, room_size=3.0))
     assert {"density": 2.0, "room_size": 3.0, "turn_clearance": 0.35, "rolling_mass": 10.0}.items() <= got.items()
     assert "objects" not in got
-    room = D.DataConfig(**got)
+    room = DataConfig(**got)
     assert room.objects == 18 and room.physics.rolling_mass == 10.0 and room.physics.robot.turn_clearance == 0.35
     world.write_text("[data]\nrolling_mass = -1.0\n")
     assert cli.main(["wander", "--world", str(world), "--out", str(tmp_path / "o")]) == 2

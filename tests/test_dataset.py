@@ -11,11 +11,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from curiojax.errors import ConfigError
-from curiojax import dataset as D
 from curiojax import physics as ph
-from curiojax import scene as sc
-from curiojax.featurize import n_features
+from curiojax.data import build as D
+from curiojax.data.config import DataConfig, ENGINES, config_hash
+from curiojax.data.file import DatasetError, decode_features, load_dataset
+from curiojax.data.stats import label_stats
+from curiojax.data.step import _step_for, fit_batch, histogram_table
+from curiojax.experiment.prepare import user_data
+from curiojax.infra.errors import ConfigError
+from curiojax.perception.featurize import n_features
+from curiojax.world import scene as sc
 
 
 def small_physics() -> ph.PhysicsConfig:
@@ -23,7 +28,7 @@ def small_physics() -> ph.PhysicsConfig:
     return ph.PhysicsConfig(slots=(1, 0, 0))
 
 
-TINY = D.DataConfig(train_poses=6, test_poses=4, objects=10, room_size=2.0, batch=4, physics=small_physics())
+TINY = DataConfig(train_poses=6, test_poses=4, objects=10, room_size=2.0, batch=4, physics=small_physics())
 A = len(TINY.physics.angles_deg)
 
 
@@ -66,26 +71,26 @@ def test_config_checks_and_hash():
     for field, value in (("train_poses", 1), ("test_poses", 0), ("objects", 0), ("room_size", 0.5),
                          ("batch", 0), ("seed", -1), ("objects", 2.5), ("train_poses", True)):
         with pytest.raises(ConfigError, match=f"^{field} must be"):
-            D.DataConfig(**{field: value})
+            DataConfig(**{field: value})
     with pytest.raises(ConfigError, match="^physics must be"):
-        D.DataConfig(physics={"slots": [1, 0, 0]})
-    cfg = D.DataConfig(objects=12, room_size=2)
+        DataConfig(physics={"slots": [1, 0, 0]})
+    cfg = DataConfig(objects=12, room_size=2)
     assert cfg.perception.scene.n_objects == 12 and cfg.perception.scene.room_size == 2.0
-    assert D.config_hash(cfg) == D.config_hash(D.DataConfig(objects=12, room_size=2.0))
-    assert len(D.config_hash(cfg)) == 16 and int(D.config_hash(cfg), 16) >= 0
-    changed = [D.DataConfig(objects=12, room_size=2.0, seed=1), D.DataConfig(objects=13, room_size=2.0),
-               D.DataConfig(objects=12, room_size=2.0, physics=small_physics()),
-               D.DataConfig(objects=12, room_size=2.0, train_poses=2999)]
-    assert len({D.config_hash(c) for c in changed} | {D.config_hash(cfg)}) == len(changed) + 1
+    assert config_hash(cfg) == config_hash(DataConfig(objects=12, room_size=2.0))
+    assert len(config_hash(cfg)) == 16 and int(config_hash(cfg), 16) >= 0
+    changed = [DataConfig(objects=12, room_size=2.0, seed=1), DataConfig(objects=13, room_size=2.0),
+               DataConfig(objects=12, room_size=2.0, physics=small_physics()),
+               DataConfig(objects=12, room_size=2.0, train_poses=2999)]
+    assert len({config_hash(c) for c in changed} | {config_hash(cfg)}) == len(changed) + 1
     json.dumps(cfg.to_dict())  # JSON-ready
     # the batch is for memory and speed only: not in the hash, nor in the file's configuration
-    assert D.config_hash(dataclasses.replace(cfg, batch=7)) == D.config_hash(cfg)
+    assert config_hash(dataclasses.replace(cfg, batch=7)) == config_hash(cfg)
     assert "batch" not in cfg.identity() and cfg.batch is None
 
 
 def test_file_format_and_resampling(fake_path):
-    ds = D.load_dataset(fake_path)
-    assert fake_path.name == f"{D.config_hash(TINY)}.npz" and ds.config_hash == D.config_hash(TINY)
+    ds = load_dataset(fake_path)
+    assert fake_path.name == f"{config_hash(TINY)}.npz" and ds.config_hash == config_hash(TINY)
     assert ds.config == TINY.identity() and ds.labeller.endswith("fake_labeller")
     f = np.load(fake_path, allow_pickle=False)
     grids = 30 * 30
@@ -115,7 +120,7 @@ def test_file_format_and_resampling(fake_path):
     # The two rooms are different draws of the same statistics.
     assert not np.allclose(ds.train.scene.xy, ds.test.scene.xy)
     assert ds.train.scene.kind.shape == ds.test.scene.kind.shape and float(ds.test.scene.room_size) == 2.0
-    stats = D.label_stats(ds)
+    stats = label_stats(ds)
     json.dumps(stats)
     assert stats["flagged"]["train"] == {"draws": ds.train.draws, "resampled_poses": ds.train.resampled,
                                          "flagged_episodes": ds.train.resampled,
@@ -133,9 +138,9 @@ def test_file_format_and_resampling(fake_path):
 def test_features_round_trip_exactly(fake_path):
     """The stored rows decode to the very float32 features of the step (bit for bit); the stored poses
     are those of the documented keys."""
-    ds = D.load_dataset(fake_path)
-    step = D._step_for(TINY, TINY.batch, fake_labeller)
-    table = D.histogram_table(TINY.perception)
+    ds = load_dataset(fake_path)
+    step = _step_for(TINY, TINY.batch, fake_labeller)
+    table = histogram_table(TINY.perception)
     _, pose_keys = D._keys(TINY.seed)
     scene = jax.tree.map(jnp.asarray, ds.train.scene)
     out = jax.device_get(step(scene, pose_keys["train"], jnp.int32(0), table))
@@ -148,7 +153,7 @@ def test_features_round_trip_exactly(fake_path):
     hist = feats.reshape(n, 900, 39)[..., 3:]
     assert np.any((hist > 0) & (hist < 1))  # real fractions, not only 0 and 1
     counts = np.rint(hist * 144).astype(np.uint8)
-    back = D.decode_features(feats.reshape(n, 900, 39)[..., :3], counts, table)
+    back = decode_features(feats.reshape(n, 900, 39)[..., :3], counts, table)
     assert np.array_equal(back.view(np.uint32), feats.view(np.uint32))
     # Draw i of a split is placed with fold_in(the split's pose key, i), as `perceive` does it.
     for row in (0, len(ds.train.poses) - 1):
@@ -174,21 +179,21 @@ def test_cache_is_reused_and_builds_are_deterministic(fake_path, tmp_path, monke
     other = D.build_dataset(dataclasses.replace(TINY, seed=1), fake_path.parent, progress=False,
                             labeller=fake_labeller)
     assert other != fake_path and other.exists()
-    assert not np.array_equal(D.load_dataset(other).train.poses, D.load_dataset(fake_path).train.poses)
+    assert not np.array_equal(load_dataset(other).train.poses, load_dataset(fake_path).train.poses)
     # A file of the same configuration but another labeller (or hash) is not taken for a cache hit.
     tag = D._labeller_tag(fake_labeller)
-    assert D._cached(again, D.config_hash(TINY), tag) and not D._cached(again, D.config_hash(TINY), "mjx")
-    assert not D._cached(again, D.config_hash(dataclasses.replace(TINY, seed=1)), tag)
+    assert D._cached(again, config_hash(TINY), tag) and not D._cached(again, config_hash(TINY), "mjx")
+    assert not D._cached(again, config_hash(dataclasses.replace(TINY, seed=1)), tag)
 
 
 def test_a_batch_that_does_not_fit_is_lowered_with_one_line(fake_path, capsys):
-    ds = D.load_dataset(fake_path)
-    scene, table = jax.tree.map(jnp.asarray, ds.train.scene), D.histogram_table(TINY.perception)
-    b, step = D.fit_batch(TINY, scene, table, fake_labeller, budget=2**50)
+    ds = load_dataset(fake_path)
+    scene, table = jax.tree.map(jnp.asarray, ds.train.scene), histogram_table(TINY.perception)
+    b, step = fit_batch(TINY, scene, table, fake_labeller, budget=2**50)
     assert b == TINY.batch and capsys.readouterr().err == ""
     need = step.memory_analysis().temp_size_in_bytes
     assert need > 0
-    b, step = D.fit_batch(TINY, scene, table, fake_labeller, budget=need // 2)  # the buffers grow with the batch
+    b, step = fit_batch(TINY, scene, table, fake_labeller, budget=need // 2)  # the buffers grow with the batch
     assert 1 <= b < TINY.batch
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"data: batch {TINY.batch} needs ") and f"using batch {b}" in err[0]
@@ -197,7 +202,7 @@ def test_a_batch_that_does_not_fit_is_lowered_with_one_line(fake_path, capsys):
 
 def test_too_many_flagged_fails_cleanly(tmp_path, capsys):
     cfg = dataclasses.replace(TINY, room_size=3.0)  # the stand-in flags every pose of a 3 m room
-    with pytest.raises(D.DatasetError, match=r"train: only 0 of 6 poses .* in 12 draws \(12 had a flagged"):
+    with pytest.raises(DatasetError, match=r"train: only 0 of 6 poses .* in 12 draws \(12 had a flagged"):
         D.build_dataset(cfg, tmp_path, progress=True, labeller=fake_labeller)
     assert list(tmp_path.iterdir()) == []  # nothing half-written
     err = capsys.readouterr().err
@@ -209,36 +214,36 @@ def test_plain_user_file_and_bad_files(tmp_path):
     path = tmp_path / "mine.npz"
     np.savez(path, X_train=rng.normal(size=(5, 4)), y_train=np.array([0, 1, 1, 0, 1]),
              X_test=rng.normal(size=(3, 4)), y_test=np.array([1, 0, 1]))
-    ds = D.load_dataset(path)
+    ds = load_dataset(path)
     assert ds.y_train.shape == (1, 5) and ds.X_train.dtype == np.float32 and ds.train is None
-    stats = D.label_stats(ds)
+    stats = label_stats(ds)
     assert stats["per_kind"] == {"available": False} and stats["flagged"] is None
     assert stats["traversable_rate"] == [0.625]
     np.savez(tmp_path / "half.npz", X_train=np.zeros((5, 4)))
-    with pytest.raises(D.DatasetError, match="has no array y_train .needs X_train, y_train, X_test, y_test; it has X_train"):
-        D.load_dataset(tmp_path / "half.npz")
-    with pytest.raises(D.DatasetError, match="absent.npz: no such file"):
-        D.load_dataset(tmp_path / "absent.npz")
+    with pytest.raises(DatasetError, match="has no array y_train .needs X_train, y_train, X_test, y_test; it has X_train"):
+        load_dataset(tmp_path / "half.npz")
+    with pytest.raises(DatasetError, match="absent.npz: no such file"):
+        load_dataset(tmp_path / "absent.npz")
 
 
 def test_stats_without_first_kind(fake_path):
-    ds = D.load_dataset(fake_path)
+    ds = load_dataset(fake_path)
     ds = dataclasses.replace(ds, train=dataclasses.replace(ds.train, first_kind=None))
-    assert D.label_stats(ds)["per_kind"] == {"available": False}
+    assert label_stats(ds)["per_kind"] == {"available": False}
 
 
 def test_real_physics_end_to_end_mjx_and_c_engines(tmp_path, capsys):
     """Scans and MJX labels in one jitted step, and the same poses labelled by C mj_step on the host (the
     CPU engine): same poses and features, labels that follow the physics' own rule and agree."""
-    cfg = D.DataConfig(train_poses=3, test_poses=2, objects=10, room_size=3.0, batch=3, physics=small_physics(),
+    cfg = DataConfig(train_poses=3, test_poses=2, objects=10, room_size=3.0, batch=3, physics=small_physics(),
                        engine="mjx")
     path = D.build_dataset(cfg, tmp_path, progress=True)
     assert "data: train: 3/3 poses (100%), batch 1, 0 rejected (flagged)" in capsys.readouterr().err
-    ds = D.load_dataset(path)
+    ds = load_dataset(path)
     assert ds.labeller == "mjx" and ds.X_train.shape == (3, 35100) and ds.y_train.shape == (A, 3)
     c_path = D.build_dataset(dataclasses.replace(cfg, engine="c"), tmp_path, progress=False)
     assert c_path != path
-    dc = D.load_dataset(c_path)
+    dc = load_dataset(c_path)
     assert dc.labeller == "c"
     phys = cfg.physics
     agree = total = 0
@@ -257,31 +262,31 @@ def test_real_physics_end_to_end_mjx_and_c_engines(tmp_path, capsys):
     if ph.warp_installed():  # MuJoCo Warp: its own model (physics.engine in the hash), same rule
         w_cfg = dataclasses.replace(cfg, engine="warp")
         assert w_cfg.physics.engine == "warp"
-        dw = D.load_dataset(D.build_dataset(w_cfg, tmp_path, progress=False))
+        dw = load_dataset(D.build_dataset(w_cfg, tmp_path, progress=False))
         assert dw.labeller == "warp" and np.array_equal(dw.X_train, ds.X_train)
         agree_w = int((dw.y_train == ds.y_train).sum() + (dw.y_test == ds.y_test).sum())
         assert agree_w >= 0.9 * total, (agree_w, total)
-    stats = D.label_stats(ds)
+    stats = label_stats(ds)
     json.dumps(stats)
     assert stats["flagged"]["total"]["draws"] >= 5 and stats["per_kind"]["available"]
 
 
 def test_engine_is_checked_and_resolved():
-    assert D.DataConfig(train_poses=2, test_poses=1).engine == ("c" if jax.default_backend() == "cpu" else "mjx")
+    assert DataConfig(train_poses=2, test_poses=1).engine == ("c" if jax.default_backend() == "cpu" else "mjx")
     with pytest.raises(ConfigError, match="engine must be one of auto, mjx, warp, c"):
-        D.DataConfig(engine="gpu")
-    from curiojax import config
-    assert config.ENGINES == D.ENGINES
+        DataConfig(engine="gpu")
+    from curiojax.experiment import config
+    assert config.ENGINES == ENGINES
 
 
 def test_a_built_dataset_file_is_a_sweep_dataset_too(fake_path, tmp_path):
     """`curiojax sweep --dataset` takes a `curiojax data` file as well as a plain X/y npz: the same arrays
     as `load_dataset` decodes, keyed by the file's bytes."""
-    from curiojax import config, sweep
+    from curiojax.experiment import config
     cfg = config.parse("[learn]\norderings = 1\ncheckpoints = [5]\nn_select = 10\nneighbours = 2\n"
                        "[[learn.grid]]\ntau = [0.5]\nn_bootstrap = [3]\n")
-    prep = sweep.user_data(cfg, fake_path, tmp_path / "out")
-    ds = D.load_dataset(fake_path)
+    prep = user_data(cfg, fake_path, tmp_path / "out")
+    ds = load_dataset(fake_path)
     assert np.array_equal(np.asarray(prep.data.X_train), ds.X_train) and np.array_equal(np.asarray(prep.data.y_test), ds.y_test)
     assert prep.data_id.startswith("file:") and prep.label_stats is None
 
@@ -290,12 +295,12 @@ def test_c_engine_episodes_do_not_depend_on_the_batch():
     """The C engine's episodes are set up in the jitted step (for the host to step): a pose's episodes,
     float for float, must not depend on how many poses its batch holds (XLA's vectorised float code
     rounds by shape; before the fix 17% of the paper world's displacements moved when the batch did)."""
-    cfg = D.DataConfig(train_poses=16, test_poses=4, objects=30, room_size=3.0, engine="c")   # no physics runs
+    cfg = DataConfig(train_poses=16, test_poses=4, objects=30, room_size=3.0, engine="c")   # no physics runs
     rooms, poses = D._keys(cfg.seed)
     scene = D._draw_room(rooms["train"], cfg.perception.scene)
-    table = D.histogram_table(cfg.perception)
-    whole = D._step_for(cfg, 16, None)(scene, poses["train"], jnp.int32(0), table)["episodes"]
-    step = D._step_for(cfg, 5, None)
+    table = histogram_table(cfg.perception)
+    whole = _step_for(cfg, 16, None)(scene, poses["train"], jnp.int32(0), table)["episodes"]
+    step = _step_for(cfg, 5, None)
     parts = [step(scene, poses["train"], jnp.int32(s), table)["episodes"] for s in range(0, 16, 5)]
     for a, *b in zip(jax.tree.leaves(whole), *map(jax.tree.leaves, parts)):
         assert np.asarray(a).tobytes() == np.concatenate(b)[:16].tobytes()

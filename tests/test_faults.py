@@ -10,9 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from curiojax import cli, config, parts, scene_json, sweep
-from curiojax.errors import ConfigError
-from curiojax.grid import LearnData
+from curiojax import cli
+from curiojax.data.file import LearnData
+from curiojax.experiment import config, parts, sweep
+from curiojax.infra.errors import ConfigError
+from curiojax.world import scene_json
 
 N, N_TEST, D = 40, 20, 6
 TOML = """\
@@ -344,6 +346,6 @@ def test_odd_files_and_paths_are_one_line_errors(tmp_path, capsys):
 
 
 def test_a_part_of_many_actions_has_a_short_name():
-    from curiojax.sweep import _part_name
+    from curiojax.experiment.sweep import _part_name
     assert _part_name((3,)) == "action3" and _part_name((0, 1)) == "actions0_1"
     assert _part_name(tuple(range(80))) == "actions0-79"

@@ -6,10 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from curiojax import featurize as ft
-from curiojax import scanner as sn
-from curiojax import scene as sc
-from curiojax import scene_json
+from curiojax.perception import featurize as ft, scanner as sn
+from curiojax.world import scene as sc, scene_json
 
 CFG = sn.ScannerConfig(noise=0.0)
 SCAN = jax.jit(sn.scan, static_argnums=3)   # eager, op by op, a full scan took tens of seconds on 2 cores

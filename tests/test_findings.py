@@ -1,4 +1,4 @@
-"""The findings (`curiojax.findings`): the signed-rank test against SciPy's exact Wilcoxon, the verdict rules,
+"""The findings (`curiojax.experiment.findings`): the signed-rank test against SciPy's exact Wilcoxon, the verdict rules,
 and a results folder with planted effects whose report must name each claim's verdict."""
 import csv
 import json
@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from curiojax import findings, report, sweep
-from curiojax.grid import Cell
+from curiojax.experiment import findings, report
+from curiojax.experiment.tables import CEILING_COLUMNS, RESULT_COLUMNS, format_tau
+from curiojax.learning.grid_config import Cell
 
 
 def test_signed_rank_matches_scipy_exact():
@@ -58,7 +59,7 @@ def test_report_names_each_planted_verdict(tmp_path):
     rng = np.random.default_rng(0)
     with open(tmp_path / "results.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(sweep.RESULT_COLUMNS)
+        w.writerow(RESULT_COLUMNS)
         for a in (0, 1):
             for o in range(ORDERINGS):
                 for c in CELLS:
@@ -66,11 +67,11 @@ def test_report_names_each_planted_verdict(tmp_path):
                         acc = planted(c, q, o, rng)
                         # every model converged but those of tau = 0.1 at the 400th in ordering 3
                         viol = 0.05 if (c.tau == 0.1 and q == 400 and o == 3) else 4e-4
-                        w.writerow([a, o, c.rule, sweep.format_tau(c.tau), c.n_bootstrap, q, acc, acc - 0.1, "",
+                        w.writerow([a, o, c.rule, format_tau(c.tau), c.n_bootstrap, q, acc, acc - 0.1, "",
                                     viol, q, 1])
     with open(tmp_path / "ceiling.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(sweep.CEILING_COLUMNS)
+        w.writerow(CEILING_COLUMNS)
         for a in (0, 1):
             w.writerow([a, 0.80, 0.75, "", 0.9, 50, 120, 1, 6e-4, 40, 0.6])   # 10 points above the curious learner
     report.make_report(tmp_path)

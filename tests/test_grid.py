@@ -7,9 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from curiojax import grid
-from curiojax.grid import GridConfig, LearnData, Cell, run_grid, summary
-from curiojax.errors import ConfigError
+from curiojax.data.file import LearnData
+from curiojax.infra.errors import ConfigError
+from curiojax.learning import grid
+from curiojax.learning.grid import run_grid, summary
+from curiojax.learning.grid_config import Cell, GridConfig
 
 SETTINGS = (Cell("curious", 20, 0.5), Cell("curious", 40, 0.5), Cell("curious", 40, 0.0),
             Cell("curious", 40, math.inf), Cell("random", 40, math.inf), Cell("lasvm", 20, math.inf))
@@ -79,7 +81,7 @@ def test_a_key_that_is_not_one_is_refused_in_one_line(data):
 def test_finishing_in_groups_steps_each_run_as_all_together(data, result, monkeypatch):
     """A CPU finishes a checkpoint's models one gathered run at a time (`learner.FINISH_GROUP`); every
     run stepping side by side, as an accelerator does, must give the same arrays, bit for bit."""
-    from curiojax import learner
+    from curiojax.learning import learner
     assert learner.FINISH_GROUP.get(jax.default_backend(), 10**6) < len(SETTINGS)
     monkeypatch.setitem(learner.FINISH_GROUP, jax.default_backend(), 10**6)
     jax.clear_caches()   # the grid is traced again with the new group size
@@ -171,8 +173,9 @@ def test_bootstrap_model_matches_svc_under_each_scaling(data, scaling):
 
 
 def test_public_functions_take_raw_and_typed_keys_with_the_same_draws():
-    from curiojax import batch_svm, scene as sc
-    from curiojax.learner import fit_online
+    from curiojax.learning import batch_svm
+    from curiojax.world import scene as sc
+    from curiojax.learning.stream import fit_online
     rng = np.random.default_rng(0)
     X = rng.normal(size=(60, 4)).astype(np.float32) + 5.0
     y = (X[:, 0] > 5.0).astype(np.int32)

@@ -1,11 +1,11 @@
-"""Atomic writes (`curiojax.io`): the file appears whole under its name, with the mode a plain open() gives
+"""Atomic writes (`curiojax.infra.io`): the file appears whole under its name, with the mode a plain open() gives
 under the user's umask (not mkstemp's 0600), and no temporary file is left behind."""
 import os
 import stat
 
 import numpy as np
 
-from curiojax.io import savez_atomic, write_text_atomic
+from curiojax.infra.io import savez_atomic, write_text_atomic
 
 
 def test_atomic_files_follow_the_umask(tmp_path):

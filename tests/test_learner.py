@@ -11,7 +11,8 @@ import jax
 import numpy as np
 import pytest
 
-from curiojax import learner
+from curiojax.learning import learner
+from curiojax.learning.stream import fit_online, weights
 
 C = 1.0
 FREE = learner.SVMConfig()                            # the default: LASVM's free bias
@@ -46,9 +47,9 @@ POOLS = _pools()
 
 @functools.lru_cache(maxsize=None)
 def _fit(pool, tau, cfg=FREE, checkpoints=CKPT, n_bootstrap=NB, rule="curious", key=0):
-    """One run of `learner.fit_online` on POOLS[pool], kept for the module's other tests."""
+    """One run of `fit_online` on POOLS[pool], kept for the module's other tests."""
     X, y = POOLS[pool]
-    return learner.fit_online(X, y, n_bootstrap=n_bootstrap, tau=tau, rule=rule, key=jax.random.key(key),
+    return fit_online(X, y, n_bootstrap=n_bootstrap, tau=tau, rule=rule, key=jax.random.key(key),
                               checkpoints=checkpoints, cfg=cfg)
 
 
@@ -292,8 +293,8 @@ def test_learning_stops_at_the_last_checkpoint_with_the_same_models(cfg, checkpo
     top = checkpoints[-2]
     assert short.snapshots.shape[-1] == top and int(short.interactions[0]) == top
     assert int(short.candidates[0]) == top and int(full.candidates[0]) == 300
-    w_s, b_s = learner.weights(short)
-    w_f, b_f = learner.weights(full)
+    w_s, b_s = weights(short)
+    w_f, b_f = weights(full)
     q = len(checkpoints) - 1
     np.testing.assert_allclose(w_s[0], w_f[0, :q], atol=5e-4)
     np.testing.assert_allclose(b_s[0], b_f[0, :q], atol=5e-4)
@@ -371,10 +372,10 @@ def uncentred_runs():
     refs = [svm.SVC(kernel="linear", C=C).fit(X[:k].astype(np.float64), y[:k]).predict(Xt) for k in ks]
     runs = {}
     for name, cfg in UNCENTRED.items():
-        _, _, res = learner.fit_online(X, y, n_bootstrap=NB, tau=math.inf, checkpoints=ks, cfg=cfg)
+        _, _, res = fit_online(X, y, n_bootstrap=NB, tau=math.inf, checkpoints=ks, cfg=cfg)
         assert np.asarray(res.final.pos[0]).tolist() == list(range(len(X)))
         assert np.asarray(res.consumed[0]).tolist() == list(ks)
-        W, b = (np.asarray(v[0], np.float64) for v in learner.weights(res))
+        W, b = (np.asarray(v[0], np.float64) for v in weights(res))
         runs[name] = [(Xt.astype(np.float64) @ W[q] + b[q] > 0).astype(np.int32) for q in range(len(ks))]
     return yt, refs, runs
 

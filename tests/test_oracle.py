@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from curiojax import physics as ph
-from curiojax import scene as sc
 from curiojax.audit.oracle import BLOCKER, FREE, PUSH, WALL, oracle_outcomes, robot_wall_gaps
+from curiojax.world import scene as sc
 
 CFG = ph.PhysicsConfig()
 ROBOT_X = -0.8   # the robot starts here facing +x in a 3 m room, as in tests/test_physics.py

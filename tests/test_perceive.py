@@ -6,12 +6,9 @@ import sys
 import jax
 import numpy as np
 
-from curiojax import featurize as ft
-from curiojax import perception as pc
-from curiojax import scanner as sn
-from curiojax import scene as sc
-from curiojax import scene_json
-from curiojax.mjcf import reference_ranges
+from curiojax.perception import batch as pc, featurize as ft, scanner as sn
+from curiojax.world import scene as sc, scene_json
+from curiojax.world.mjcf import reference_ranges
 
 SMALL = pc.PerceptionConfig(scene=sc.SceneConfig(n_objects=30),
                             scanner=sn.ScannerConfig(width=144, height=144, tile=8))

@@ -9,9 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from curiojax.errors import ConfigError
 from curiojax import physics as ph
-from curiojax import scene as sc
+from curiojax.infra.errors import ConfigError
+from curiojax.world import scene as sc
 
 CFG = ph.PhysicsConfig(slots=(1, 1, 1))
 ROBOT_X = -0.8  # the robot starts here facing +x; the room is 3 m, so 2.3 m of floor lie ahead

@@ -4,7 +4,7 @@ import io
 import jax
 import jax.numpy as jnp
 
-from curiojax import progress
+from curiojax.infra import progress
 
 
 def test_plain_lines_count_steps_and_give_an_eta():

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from curiojax.relief import relieff, relieff_weights
+from curiojax.learning.relief import relieff, relieff_weights
 
 
 def _data(n, d, seed, relevant=(3, 17, 42)):
@@ -23,7 +23,7 @@ def test_recovers_planted_features():
 
 # An imbalanced set (a class of 12 > k), and a class of one sample, which has no hits and clips the
 # other class's misses to 1. (For a class of 2..k samples skrebate counts each sample as one of its own
-# hits, see curiojax.relief, so it is left out.)
+# hits, see curiojax.learning.relief, so it is left out.)
 @pytest.mark.parametrize("n_minority", [None, 12, 1])
 def test_agrees_with_skrebate(n_minority):
     skrebate = pytest.importorskip("skrebate")
@@ -64,7 +64,7 @@ def test_one_class_set_prefers_features_constant_within_it():
 def _weights_before(X, y, mask, k):
     """The implementation before issue 31 (every sample's differences to the whole set contracted with
     its signed neighbour weights: twice the n^2 d work): the reference of the gathered update."""
-    from curiojax.relief import _nearest
+    from curiojax.learning.relief import _nearest
     X, y, mask = jnp.asarray(X, jnp.float32), jnp.asarray(y), jnp.asarray(mask, bool)
     n = X.shape[0]
     k = max(1, min(int(k), n - 1))

@@ -7,11 +7,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from curiojax.errors import ConfigError
-from curiojax import scanner as sn
-from curiojax import scene as sc
-from curiojax import scene_json
-from curiojax.mjcf import reference_ranges, scene_to_mjcf
+from curiojax.infra.errors import ConfigError
+from curiojax.perception import scanner as sn
+from curiojax.world import scene as sc, scene_json
+from curiojax.world.mjcf import reference_ranges, scene_to_mjcf
 
 TOL = 1e-3  # m
 FULL = sn.ScannerConfig(noise=0.0)

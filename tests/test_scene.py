@@ -6,9 +6,8 @@ import jax
 import numpy as np
 import pytest
 
-from curiojax import scene as sc
-from curiojax import scene_json
-from curiojax.errors import ConfigError
+from curiojax.infra.errors import ConfigError
+from curiojax.world import scene as sc, scene_json
 
 EXAMPLE = {"room": {"size": 3.0},
            "objects": [
@@ -180,7 +179,7 @@ def test_through_walls_measures_how_far_a_footprint_reaches_past_a_wall():
     assert scene_json.objects_through_walls(scene)[0].startswith("objects[0] reaches 0.15 m through a wall")
     with pytest.raises(ConfigError, match=r"^--scene: objects\[0\] reaches .* \(and 3 more\); physics would"):
         scene_json.check_inside_walls(scene)
-    from curiojax import dataset   # the builder's guard on its drawn rooms
+    from curiojax.data import build as dataset# the builder's guard on its drawn rooms
     with pytest.raises(ConfigError, match="^the train room must be free of objects reaching through its walls"):
         dataset.check_room(scene, "train")
     dataset.check_room(random_scene(jax.random.PRNGKey(1), sc.SceneConfig()), "train")

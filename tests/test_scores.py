@@ -2,7 +2,7 @@
 import numpy as np
 from sklearn.metrics import balanced_accuracy_score, roc_auc_score
 
-from curiojax import scores
+from curiojax.learning import scores
 
 
 def test_scores_match_scikit_learn_with_ties():

@@ -1,4 +1,4 @@
-"""Sharding (curiojax.shard): on 4 CPU devices the sweep's tables, the grid and a dataset are the same
+"""Sharding (curiojax.infra.shard): on 4 CPU devices the sweep's tables, the grid and a dataset are the same
 as on one. The 4 devices need XLA_FLAGS before JAX starts, so they live in a child process
 (tests/shard_child.py); the one-device sweep runs here."""
 import json
@@ -8,9 +8,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from test_sweep import SMALL, _arrays
 
 from curiojax import cli
-from test_sweep import SMALL, _arrays
 
 HERE = Path(__file__).resolve().parent
 
@@ -35,10 +35,10 @@ def test_four_devices_give_the_one_device_results(tmp_path):
 
 
 def _dist_config():
-    from curiojax import dataset as D
     from curiojax import physics as ph
-    return D.DataConfig(train_poses=4, test_poses=2, objects=10, room_size=2.0, batch=4, engine="c",
-                        physics=ph.PhysicsConfig(slots=(1, 1, 1)))
+    from curiojax.data.config import DataConfig
+    return DataConfig(train_poses=4, test_poses=2, objects=10, room_size=2.0, batch=4, engine="c",
+                      physics=ph.PhysicsConfig(slots=(1, 1, 1)))
 
 
 DIST = _dist_config()
@@ -48,7 +48,7 @@ def test_two_processes_build_the_one_process_dataset(tmp_path):
     """`curiojax --distributed` on one host: two processes (one CPU device each) share every batch's
     poses and its C labels, and each writes the dataset one process alone writes, byte for byte."""
     import socket
-    from curiojax import dataset as D
+    from curiojax.data import build as D
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]

@@ -5,7 +5,7 @@
   where the robot touched it: before it had made the success distance (success_fraction * expected, the
   contacts that can decide the label) or after (the action had already succeeded);
 - **majority**: always answering the training pool's commoner label (the floor);
-- **linear**: the batch linear SVM ceiling on all training candidates (`sweep.batch_ceiling`: the
+- **linear**: the batch linear SVM ceiling on all training candidates (`batch_ceiling`: the
   grid's ReliefF -> scale stages, then `batch_svm`, with `learn`'s n_select, neighbours, C and scaling);
 - **probe**: the optax MLP on all features (`audit.probe`): the best a flexible model reads from a scan;
 - **oracle**: the room's true geometry (`audit.oracle`): the best any perception could do;
@@ -14,7 +14,7 @@
   blocking object grazed lets the robot slide past, one met head-on stops it;
 - **repeatability**: C mj_step labels of test poses against the same poses moved by `shift` m and
   turned by `turn_deg` (random signs): how sharp the labels themselves are.
-Each rung is scored on the test room by accuracy, balanced accuracy and ROC AUC (`curiojax.scores`);
+Each rung is scored on the test room by accuracy, balanced accuracy and ROC AUC (`curiojax.learning.scores`);
 the oracle and the majority give no ranking, so their AUC is that of their 0/1 answers.
 """
 from __future__ import annotations
@@ -27,10 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from curiojax import physics as ph
-from curiojax import scores
 from curiojax.audit.probe import ProbeConfig, fit_probe
-from curiojax.scene import KIND_NAMES
-from curiojax.spec import key, validate
+from curiojax.experiment.ceiling import batch_ceiling
+from curiojax.infra.spec import key, validate
+from curiojax.learning import scores
+from curiojax.world.scene import KIND_NAMES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,17 +122,16 @@ def repeatability(ds, physics: ph.PhysicsConfig, n: int, shift: float, turn_deg:
 
 def run_audit(ds, learn, physics: ph.PhysicsConfig | None, config: AuditConfig = AuditConfig(),
               rng: jax.Array | None = None) -> dict:
-    """The ladder of every action of a dataset (`dataset.Dataset`; a user's plain npz gives the learnt
+    """The ladder of every action of a dataset (`file.Dataset`; a user's plain npz gives the learnt
     rungs only). learn: a `config.LearnConfig` (the linear ceiling's settings). physics: the dataset's
     `PhysicsConfig` (None: no repeatability rung). rng: the probe's and the perturbations' key."""
-    from curiojax import sweep  # the ceiling lives with the sweep runner
     rng = jax.random.key(0) if rng is None else rng
     k_probe, k_repeat = jax.random.split(rng)
     data = ds.learn_data()
     n_actions = ds.y_train.shape[0]
     actions = tuple(range(n_actions))
     d = ds.X_train.shape[1]
-    ceiling = sweep.batch_ceiling(data, actions, min(learn.n_select, d), learn.neighbours, learn.svm(), learn.scaling,
+    ceiling = batch_ceiling(data, actions, min(learn.n_select, d), learn.neighbours, learn.svm(), learn.scaling,
                                   learn.ceiling_passes)
     probe = fit_probe(ds.X_train, ds.y_train, ds.X_test, config.probe, k_probe)
     phys = physics or ph.PhysicsConfig()

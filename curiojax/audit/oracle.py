@@ -34,9 +34,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from curiojax import scene as sc
 from curiojax.physics.config import PhysicsConfig
-from curiojax.scene import Scene
+from curiojax.world import scene as sc
+from curiojax.world.scene import Scene
 
 # why an action was blocked (OracleOutcome.reason)
 FREE, TURN, WALL, BLOCKER, PUSH = 0, 1, 2, 3, 4

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from curiojax.spec import key, validate
+from curiojax.infra.spec import key, validate
 
 
 @dataclasses.dataclass(frozen=True)

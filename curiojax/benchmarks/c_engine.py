@@ -24,21 +24,21 @@ import mujoco
 import numpy as np
 
 from curiojax import physics as ph
-from curiojax import scene as sc
-from curiojax.io import device_info, write_text_atomic
+from curiojax.data.config import DataConfig
+from curiojax.infra.io import device_info, write_text_atomic
 from curiojax.physics import rollout as ro
 from curiojax.physics.model import _inertia, _park
+from curiojax.world import scene as sc
 
 LEARNABLE = Path(__file__).resolve().parents[2] / "sweeps" / "learnable.toml"
 
 
 def worlds() -> dict:
     """{name: DataConfig} of the two worlds (the learnable one when its sweep file is there)."""
-    from curiojax import dataset as D
-    out = {"paper": D.DataConfig()}
+    out = {"paper": DataConfig()}
     if LEARNABLE.exists():
-        from curiojax import config as cf
-        out["learnable"] = D.DataConfig(**cf.load(LEARNABLE).data_kwargs)
+        from curiojax.experiment import config as cf
+        out["learnable"] = DataConfig(**cf.load(LEARNABLE).data_kwargs)
     return out
 
 

@@ -20,8 +20,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from curiojax.grid import PAPER_CELLS, GridConfig, LearnData, run_grid
-from curiojax.io import device_info, write_text_atomic
+from curiojax.data.file import LearnData
+from curiojax.infra.io import device_info, write_text_atomic
+from curiojax.learning.grid import run_grid
+from curiojax.learning.grid_config import GridConfig, PAPER_CELLS
 
 FULL = dict(n_pool=3000, n_test=2000, n_features=35_100, n_select=2500, n_actions=7, orderings=10)
 QUICK = dict(n_pool=400, n_test=200, n_features=600, n_select=100, n_actions=2, orderings=2)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import os
-import resource  # not curiojax.io.peak_rss_gib: measure() runs against a baseline package too
+import resource  # not curiojax.infra.io.peak_rss_gib: measure() runs against a baseline package too
 import subprocess
 import sys
 import tempfile
@@ -22,27 +22,37 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
-from curiojax.io import device_info, write_text_atomic
-
 SIZES = dict(n_features=300, n_select=100, n_test=1000, actions=1, orderings=1)
 BASELINE = "3aafa25"   # the dual solver with an n x n Gram per (action, bootstrap size)
 ROOT = Path(__file__).resolve().parents[2]
+
+
+def _grid_api() -> SimpleNamespace:
+    """The grid's names from the package on the path: today's stage folders, or a baseline's flat modules."""
+    try:
+        from curiojax.data.file import LearnData
+        from curiojax.learning.grid import bytes_per_ordering, run_grid
+        from curiojax.learning.grid_config import PAPER_CELLS, GridConfig
+    except ImportError:  # a revision before the stage folders
+        from curiojax.grid import PAPER_CELLS, GridConfig, LearnData, bytes_per_ordering, run_grid
+    return SimpleNamespace(LearnData=LearnData, run_grid=run_grid, bytes_per_ordering=bytes_per_ordering,
+                           PAPER_CELLS=PAPER_CELLS, GridConfig=GridConfig)
 
 
 def measure(n: int, n_features: int, n_select: int, n_test: int, actions: int, orderings: int, warm: int = 1) -> dict:
     """One pool size, in this process: seconds cold and (when `warm`) warm, peak RSS (GB)."""
     import jax
     from curiojax.benchmarks.learn import synthetic
-    from curiojax.grid import PAPER_CELLS, GridConfig, LearnData, run_grid
+    g = _grid_api()
     X, y, Xt, yt = synthetic(n, n_test, n_features, actions)
-    data = LearnData.create(X, y, Xt, yt)
+    data = g.LearnData.create(X, y, Xt, yt)
     del X, Xt
-    cfg = GridConfig(cells=PAPER_CELLS, orderings=orderings, n_select=n_select)
+    cfg = g.GridConfig(cells=g.PAPER_CELLS, orderings=orderings, n_select=n_select)
     t0 = time.perf_counter()
-    jax.block_until_ready(run_grid(data, cfg, jax.random.key(0)))
+    jax.block_until_ready(g.run_grid(data, cfg, jax.random.key(0)))
     cold = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = jax.block_until_ready(run_grid(data, cfg, jax.random.key(1))) if warm else None
+    res = jax.block_until_ready(g.run_grid(data, cfg, jax.random.key(1))) if warm else None
     warm_s = time.perf_counter() - t0 if warm else None
     return dict(n=n, cold_s=cold, warm_s=warm_s, peak_rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
                 mean_accuracy_at_400=None if res is None else float(res.accuracy[..., -1].mean()))
@@ -51,12 +61,12 @@ def measure(n: int, n_features: int, n_select: int, n_test: int, actions: int, o
 def estimate_gb(n: int, n_features: int, n_select: int, n_test: int, actions: int, orderings: int) -> float:
     """`grid.bytes_per_ordering` times the orderings, plus the data, without building it (GB)."""
     import jax
-    from curiojax.grid import PAPER_CELLS, GridConfig, bytes_per_ordering
+    g = _grid_api()
     shapes = SimpleNamespace(y_train=jax.ShapeDtypeStruct((actions, n), "int32"),   # only the shapes are read
                              X_test=jax.ShapeDtypeStruct((n_test, n_features), "float32"))
-    cfg = GridConfig(cells=PAPER_CELLS, orderings=orderings, n_select=n_select)
+    cfg = g.GridConfig(cells=g.PAPER_CELLS, orderings=orderings, n_select=n_select)
     data = 4 * (n + 2 * n_test) * n_features
-    return (orderings * bytes_per_ordering(shapes, cfg) + data) / 2**30
+    return (orderings * g.bytes_per_ordering(shapes, cfg) + data) / 2**30
 
 
 def _child(tree: Path, fn: str, args: list[str], timeout_s: int) -> tuple[bool, dict | str]:
@@ -88,6 +98,8 @@ def _unpack(rev: str, into: str) -> Path | None:
 
 def run(pools: list[int], out_dir: str = "results/bench", tag: str | None = None, max_gb: float = 16.0,
         timeout_s: int = 3600, baseline: str | None = BASELINE, cold_only: bool = False, **sizes) -> int:
+    # imported here, not at the top: the children import this file against a baseline's package too
+    from curiojax.infra.io import device_info, write_text_atomic
     sizes = dict(SIZES, **{k: v for k, v in sizes.items() if v is not None})
     path = Path(out_dir) / f"learn-pool-{tag or 'cpu'}.json"
     rows = []

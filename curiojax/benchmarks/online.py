@@ -5,7 +5,7 @@ which by its k-th interaction (bootstrap included) has labelled exactly the firs
 ordering, and ("curious", n_bootstrap, 0.5), the curious learner, beside it. At each checkpoint k the
 tau = inf model is held against two batch SVMs fit on those k samples (`grid.ordering_permutations`),
 restricted to the same ReliefF features (`GridResult.selected`), scaled as the grid scales them
-(`grid.pool_stats`, `grid.scale_stats`) and scored on the same test set:
+(`pool_stats`, `scale_stats`) and scored on the same test set:
 
   linear_svc: LinearSVC(loss="hinge", C, tol=1e-5, max_iter=100000), liblinear's dual coordinate
               descent; the bias regularised as a weight on a constant feature 1 (intercept_scaling = 1);
@@ -36,10 +36,13 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from curiojax import datafile, grid, learner
-from curiojax.errors import ConfigError, check
-from curiojax.grid import Cell, GridConfig, LearnData
-from curiojax.io import PACKAGES, device_info, package_versions, write_text_atomic
+from curiojax.data import file as datafile
+from curiojax.data.file import LearnData, dataset_from_arrays
+from curiojax.infra.errors import ConfigError, check
+from curiojax.infra.io import PACKAGES, device_info, package_versions, write_text_atomic
+from curiojax.learning import grid, learner
+from curiojax.learning.grid_config import Cell, GridConfig, SCALINGS
+from curiojax.learning.scaling import pool_stats, scale_stats
 
 PUBLIC = ("breast_cancer", "digits")
 TEST_FRACTION, SPLIT_SEED = 0.4, 0
@@ -125,11 +128,10 @@ def _sklearn():
 
 def load_file(path: str | Path) -> LearnData:
     """A `curiojax sweep --dataset` npz: a user's X_train, y_train, X_test, y_test, or a `curiojax data`
-    file; read as `sweep.user_data` reads it (one-line ConfigError for a missing or bad file)."""
+    file; read as `prepare.user_data` reads it (one-line ConfigError for a missing or bad file)."""
     arrays = datafile.read_npz(path, "--dataset")
     if "format" in arrays:
-        from curiojax import dataset  # lazy: pulls in the physics
-        return dataset.dataset_from_arrays(arrays, Path(path)).learn_data()
+        return dataset_from_arrays(arrays, Path(path)).learn_data()
     return datafile.check_learn_arrays(arrays, path)
 
 
@@ -163,7 +165,7 @@ def grid_config(n: int, d: int, n_bootstrap: int, orderings: int, checkpoints: t
                      orderings=orderings, n_select=min(2500, d),
                      checkpoints=tuple(sorted({int(k) for k in checkpoints})))
     if scaling is not None:
-        check(scaling in grid.SCALINGS, "--scaling", f"one of {', '.join(grid.SCALINGS)}", scaling)
+        check(scaling in SCALINGS, "--scaling", f"one of {', '.join(SCALINGS)}", scaling)
         cfg = dataclasses.replace(cfg, scaling=scaling)
     if bias is not None:
         check(bias in learner.BIASES, "--bias", f"one of {', '.join(learner.BIASES)}", bias)
@@ -201,11 +203,11 @@ def reference_features(data: LearnData, cfg: GridConfig, order: np.ndarray, idx:
                        pool: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """The pool's and the test set's features as the grid's run of this ordering (order (n,)) sees them:
     the selected idx (m,), (x - offset) / scale per `cfg.scaling`; (n, m) and (n_test, m) float32.
-    pool: `grid.pool_stats` of the whole pool, (d,) each."""
+    pool: `pool_stats` of the whole pool, (d,) each."""
     X, Xt = np.asarray(data.X_train), np.asarray(data.X_test)
     if cfg.scaling == "bootstrap":   # the bootstrap set's own mean and std, as the grid takes them
         nb = cfg.bootstrap_sizes[0]
-        offset, scale = (np.asarray(v) for v in grid.scale_stats(data.X_train[order[:nb]][:, idx], "bootstrap"))
+        offset, scale = (np.asarray(v) for v in scale_stats(data.X_train[order[:nb]][:, idx], "bootstrap"))
     else:
         offset, scale = pool[0][idx], pool[1][idx]
     return (X[:, idx] - offset) / scale, (Xt[:, idx] - offset) / scale
@@ -229,7 +231,7 @@ def compare(data: LearnData, cfg: GridConfig, key: jax.Array) -> Comparison:
     acc = np.asarray(res.accuracy, np.float64)
     A, O, K = data.y_train.shape[0], cfg.orderings, len(ks)
     Y, Yt = np.asarray(data.y_train), np.asarray(data.y_test)
-    pool = tuple(np.asarray(v) for v in grid.pool_stats(data.X_train, cfg.scaling))
+    pool = tuple(np.asarray(v) for v in pool_stats(data.X_train, cfg.scaling))
     out = {f: np.zeros((A, O, K)) for f in REFERENCES}
     conv = {f: np.ones((A, O, K), bool) for f in REFERENCES}
     one_class = np.zeros((A, O, K), bool)

@@ -18,8 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from curiojax import physics as ph
-from curiojax import scene as sc
-from curiojax.io import device_info, write_text_atomic
+from curiojax.infra.io import device_info, write_text_atomic
+from curiojax.world import scene as sc
 
 
 def random_rooms(n: int, config: ph.PhysicsConfig, seed: int = 0):

@@ -2,7 +2,7 @@
 
 The grid is `sweeps/dense.toml`'s (100 orderings x 20 tau x 10 n_bootstrap x 7 actions = 140,000
 learners) on synthetic data of the paper's shape (`benchmarks.learn.synthetic`: the time does not depend
-on the labels); the data step is `dataset.build_dataset` of `poses` training poses (scans, features and
+on the labels); the data step is `build.build_dataset` of `poses` training poses (scans, features and
 MJX labels on an accelerator; the C engine on a CPU). Each is run on the first k devices for k = 1, 2,
 4, ... and all of them, compiled first and then timed; scaling efficiency(k) = t(1) / (k t(k)). The
 target is >= 0.9 from one to all GPUs of a machine. `--quick`: small shapes, for a smoke run
@@ -18,10 +18,13 @@ import time
 
 import jax
 
-from curiojax import config, dataset
 from curiojax.benchmarks.learn import synthetic
-from curiojax.grid import LearnData, run_grid
-from curiojax.io import device_info, write_text_atomic
+from curiojax.data import build as dataset
+from curiojax.data.config import DataConfig
+from curiojax.data.file import LearnData
+from curiojax.experiment import config
+from curiojax.infra.io import device_info, write_text_atomic
+from curiojax.learning.grid import run_grid
 
 # sweeps/dense.toml's cells (tests/test_sweep.py checks that the file parses to them)
 DENSE_TAUS = (0.02, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.25, 1.5, 2.0, 3.0, 5.0,
@@ -76,7 +79,7 @@ def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = N
         print(json.dumps({"grid": result["grid"]["rows"][-1]}), flush=True)
         write_text_atomic(path, json.dumps(result, indent=1))
     for k in device_counts(len(devices)):
-        cfg = dataset.DataConfig(train_poses=sizes["poses"], test_poses=sizes["batch"], batch=sizes["batch"])
+        cfg = DataConfig(train_poses=sizes["poses"], test_poses=sizes["batch"], batch=sizes["batch"])
         with tempfile.TemporaryDirectory() as cache:
             timing: dict = {}
             dataset.build_dataset(cfg, cache, progress=False, timing=timing, devices=devices[:k])

@@ -11,10 +11,10 @@ import time
 import jax
 import numpy as np
 
-from curiojax import scene as sc
-from curiojax.io import device_info, write_text_atomic
-from curiojax.mjcf import scene_to_mjcf
-from curiojax.scanner import ScannerConfig, grid_world_directions, scan_raw, sensor_origin
+from curiojax.infra.io import device_info, write_text_atomic
+from curiojax.perception.scanner import ScannerConfig, grid_world_directions, scan_raw, sensor_origin
+from curiojax.world import scene as sc
+from curiojax.world.mjcf import scene_to_mjcf
 
 
 def _timed(fn, *args, repeats: int):

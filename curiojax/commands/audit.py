@@ -7,17 +7,19 @@ import json
 
 import jax
 
-from curiojax import audit, config, plots
-from curiojax import dataset as D
-from curiojax.io import check_folder_destination, device_info, save_figure, write_text_atomic
-from curiojax.sweep import data_config
+from curiojax import audit
+from curiojax.data import build as D
+from curiojax.data.file import load_dataset
+from curiojax.experiment import config, plots
+from curiojax.experiment.prepare import data_config
+from curiojax.infra.io import check_folder_destination, device_info, save_figure, write_text_atomic
 
 
 def main(args) -> int:
     cfg = config.load(args.config)
     out = check_folder_destination(args.out or f"results/audit-{cfg.name}", "--out")
     dcfg = data_config(cfg)
-    ds = D.load_dataset(args.dataset) if args.dataset else D.load_dataset(D.build_dataset(dcfg, args.cache))
+    ds = load_dataset(args.dataset) if args.dataset else load_dataset(D.build_dataset(dcfg, args.cache))
     acfg = audit.AuditConfig(repeat_poses=args.repeat_poses, probe=dataclasses.replace(
         audit.ProbeConfig(), steps=args.probe_steps))
     physics = dcfg.physics if ds.test is not None else None

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import importlib
 
-from curiojax.io import check_folder_destination
+from curiojax.infra.io import check_folder_destination
 
 NAMES = ("scan", "learn", "physics", "scale", "online")
 

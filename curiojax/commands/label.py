@@ -10,11 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from curiojax import physics as ph
-from curiojax import plots
-from curiojax import scene as sc
-from curiojax import scene_json
-from curiojax.errors import ConfigError
-from curiojax.io import check_file_destination, save_figure
+from curiojax.experiment import plots
+from curiojax.infra.errors import ConfigError
+from curiojax.infra.io import check_file_destination, save_figure
+from curiojax.world import scene as sc, scene_json
 
 TRACE_EVERY = 10   # steps between the picture's path samples
 

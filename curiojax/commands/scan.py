@@ -8,13 +8,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from curiojax import plots
-from curiojax import scene as sc
-from curiojax import scene_json
-from curiojax.errors import ConfigError, check
-from curiojax.featurize import FeatureConfig, features
-from curiojax.io import check_file_destination, save_figure, savez_atomic
-from curiojax.scanner import ScannerConfig, add_noise, downscale, grid_world_directions, scan_raw, sensor_origin
+from curiojax.experiment import plots
+from curiojax.infra.errors import ConfigError, check
+from curiojax.infra.io import check_file_destination, save_figure, savez_atomic
+from curiojax.perception.featurize import FeatureConfig, features
+from curiojax.perception.scanner import (ScannerConfig, add_noise, downscale, grid_world_directions, scan_raw,
+                                         sensor_origin)
+from curiojax.world import scene as sc, scene_json
 
 
 def main(args) -> int:

@@ -1,8 +1,9 @@
 """`curiojax run`, `data`, `sweep` and `report`: a sweep file's data, grid and report."""
 from __future__ import annotations
 
-from curiojax import config, report, sweep
-from curiojax.io import check_folder_destination
+from curiojax.experiment import config, report, sweep
+from curiojax.experiment.prepare import build_data, sweep_data, user_data
+from curiojax.infra.io import check_folder_destination
 
 
 def _sweep_and_report(args, report_too: bool) -> int:
@@ -12,7 +13,7 @@ def _sweep_and_report(args, report_too: bool) -> int:
     dataset = getattr(args, "dataset", None)
     if not dataset:
         check_folder_destination(args.cache, "--cache")
-    prepared = sweep.user_data(cfg, dataset, out) if dataset else sweep.sweep_data(cfg, out, args.cache)
+    prepared = user_data(cfg, dataset, out) if dataset else sweep_data(cfg, out, args.cache)
     sweep.run_sweep(cfg, prepared.data, out, data_id=prepared.data_id, label_stats=prepared.label_stats,
                     timings=dict(data_s=prepared.seconds))
     if report_too:
@@ -35,7 +36,7 @@ def data(args) -> int:
     """Build (or find in the cache) the dataset of [data]; prints its path."""
     cfg = config.load(args.config)
     check_folder_destination(args.cache, "--cache")
-    print(sweep.build_data(cfg, args.cache))
+    print(build_data(cfg, args.cache))
     return 0
 
 

@@ -14,20 +14,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from curiojax import control as ctl
-from curiojax import dataset as D
-from curiojax import physics as ph
-from curiojax import plots
-from curiojax.errors import ConfigError, check
-from curiojax.io import check_folder_destination, device_label, save_figure, savez_atomic, write_text_atomic
-from curiojax.progress import task
+from curiojax import control as ctl, physics as ph
+from curiojax.data import build as D
+from curiojax.data.config import DataConfig
+from curiojax.data.file import load_dataset
+from curiojax.experiment import plots
+from curiojax.infra.errors import ConfigError, check
+from curiojax.infra.io import check_folder_destination, device_label, save_figure, savez_atomic, write_text_atomic
+from curiojax.infra.progress import task
 
 
 def _world(args) -> dict:
     """The [data] keys of the rooms: --world's, or --objects and --room-size."""
     if not args.world:
         return {"objects": args.objects, "room_size": args.room_size}
-    from curiojax import config as cf
+    from curiojax.experiment import config as cf
     keep = ("objects", "density", "room_size", "wall_margin", "turn_clearance", "rolling_mass", "blocking_mass",
             "physics")
     world = {k: v for k, v in cf.load(args.world).data_kwargs.items() if k in keep}
@@ -37,12 +38,12 @@ def _world(args) -> dict:
 
 
 def _dataset_for(args, world: dict, progress=True):
-    """The training data: --dataset FILE, or a small dataset of the world built with curiojax.dataset (cached)."""
+    """The training data: --dataset FILE, or a small dataset of the world built with curiojax.data (cached)."""
     if args.dataset:
-        return D.load_dataset(args.dataset)
-    cfg = D.DataConfig(train_poses=args.train_poses, test_poses=1, seed=args.seed, batch=min(64, args.train_poses),
+        return load_dataset(args.dataset)
+    cfg = DataConfig(train_poses=args.train_poses, test_poses=1, seed=args.seed, batch=min(64, args.train_poses),
                        **(world if args.world else {}))
-    return D.load_dataset(D.build_dataset(cfg, args.cache, progress=progress))
+    return load_dataset(D.build_dataset(cfg, args.cache, progress=progress))
 
 
 def _check_classifiers(clf: ctl.Classifiers, info: dict, config: ctl.WanderConfig, where: str) -> None:
@@ -64,7 +65,7 @@ def main(args) -> int:
     check(all(0 <= n <= 64 for n in slots) and sum(slots) >= 1, "--slots",
            "3 integers in [0, 64] (boxes, spheres, cylinders), at least 1 in all", list(slots))
     world = _world(args)
-    room = D.DataConfig(**world)     # the world's rooms, robot and physics, validated as [data] is
+    room = DataConfig(**world)     # the world's rooms, robot and physics, validated as [data] is
     # Warp's contact buffer: the default 64 per world for the default 14 simulated objects, scaled with them
     physics = dataclasses.replace(room.physics, engine=args.engine, slots=slots,
                                   warp_contacts=64 * math.ceil(sum(slots) / 14))

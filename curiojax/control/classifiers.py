@@ -3,8 +3,8 @@
 `train_classifiers(dataset, key, ...) -> (Classifiers, info)` trains them on a training pool X_train (n, F),
 y_train (A, n) in {0, 1} as the paper and `grid` do: a random ordering of the pool; ReliefF (k = neighbours)
 on its first n_bootstrap samples picks the top m features per action; the features are scaled as
-`grid.GridConfig.scaling` says (`grid.scale_stats`); the online SVM with the curiosity band runs over the rest
-of the ordering (`learner.fit_online`, which stops at the budget).
+`grid_config.GridConfig.scaling` says (`scaling.scale_stats`); the online SVM with the curiosity band runs over the rest
+of the ordering (`fit_online`, which stops at the budget).
 `Classifiers.decision(x)` maps one feature vector (F,) to (A,) decision values (margin units); an action is
 afforded when its value is > 0 (the learner's convention: traversable = 1 = the positive side).
 `save_classifiers` / `load_classifiers` keep them in a pickle-free npz (CLASSIFIERS_FILE).
@@ -24,10 +24,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from curiojax import learner, relief
-from curiojax.errors import ConfigError, check
-from curiojax.grid import SCALINGS, GridConfig, scale_stats
-from curiojax.io import savez_atomic
+from curiojax.infra.errors import ConfigError, check
+from curiojax.infra.io import savez_atomic
+from curiojax.learning import learner, relief
+from curiojax.learning.grid_config import GridConfig, SCALINGS
+from curiojax.learning.scaling import scale_stats
+from curiojax.learning.stream import fit_online
 
 CLASSIFIERS_FILE = "classifiers.npz"
 CLASSIFIERS_FORMAT = "curiojax-classifiers/1"
@@ -65,13 +67,13 @@ def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float
                       scaling: str = GridConfig.scaling) -> tuple[Classifiers, dict]:
     """Trains one classifier per action on a dataset's training pool, as in the paper.
 
-    dataset: anything with X_train (n, F) and y_train (A, n) in {0, 1} (`dataset.Dataset`, `grid.LearnData`).
+    dataset: anything with X_train (n, F) and y_train (A, n) in {0, 1} (`file.Dataset`, `file.LearnData`).
     key: the pool's ordering (shared by the actions, as in `grid`) and the learner's draws.
     n_bootstrap: labelled before the stream; ReliefF runs on them. tau: curiosity threshold (margin units;
     inf: interact with every candidate). rule: `learner.RULES`. budget: stop after this many interactions
     (bootstrap included; None: the whole pool). The paper's controller: tau = 0.5, n_bootstrap = 50; the
     no-curiosity baseline: tau = inf, budget = 400. n_select: m, clipped to F. neighbours: ReliefF's k.
-    scaling: as `grid.GridConfig.scaling` ("none": mean 0 and std 1 in the Classifiers).
+    scaling: as `grid_config.GridConfig.scaling` ("none": mean 0 and std 1 in the Classifiers).
 
     Returns the Classifiers and a JSON-ready dict of how they were trained (interactions per action,
     whether the budget was reached).
@@ -103,7 +105,7 @@ def train_classifiers(dataset, key: jax.Array, n_bootstrap: int = 50, tau: float
         mu, sd = scale_stats(Z, scaling, boot, xp=np)
         Zs = (Z - mu) / sd
         ckpt = None if budget is None else (budget,)
-        w, b, res = learner.fit_online(Zs, yp[a], n_bootstrap, tau, rule, jax.random.fold_in(k_learn, a), ckpt, svm)
+        w, b, res = fit_online(Zs, yp[a], n_bootstrap, tau, rule, jax.random.fold_in(k_learn, a), ckpt, svm)
         if budget is not None:  # the model when the budget-th interaction was learnt (or the final one)
             info["budget_reached"].append(bool(res.reached[0, 0]))
         info["interactions"].append(int(res.interactions[0]))

@@ -20,12 +20,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from curiojax import scene as sc
 from curiojax.control.classifiers import Classifiers
-from curiojax.control.wander import Trajectory, WanderConfig, make_wander, metrics
-from curiojax.io import savez_atomic
-from curiojax.progress import advance
-from curiojax.scene import RobotConfig, Scene
+from curiojax.control.metrics import metrics
+from curiojax.control.wander import Trajectory, WanderConfig, make_wander
+from curiojax.infra.io import savez_atomic
+from curiojax.infra.progress import advance
+from curiojax.world import scene as sc
+from curiojax.world.scene import RobotConfig, Scene
 
 CONTROLLERS = ("curious", "no curiosity, 400", "always forward", "oracle")
 

@@ -59,14 +59,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from curiojax import physics as ph
-from curiojax import scene as sc
 from curiojax.control.classifiers import Classifiers
-from curiojax.errors import check
-from curiojax.featurize import features, n_features
-from curiojax.perception import PerceptionConfig
-from curiojax.progress import tick
-from curiojax.scanner import scan
-from curiojax.scene import RobotConfig, Scene, footprint_clear
+from curiojax.control.room import (_room_index, _wrap, apply_outcome, missed_objects, moved_objects, near_robot,
+                                   overflows, turn_in_place)
+from curiojax.infra.errors import check
+from curiojax.infra.progress import tick
+from curiojax.perception.featurize import features, n_features
+from curiojax.perception.batch import PerceptionConfig
+from curiojax.perception.scanner import scan
+from curiojax.world.scene import Scene
 
 POLICIES = ("classifier", "forward", "oracle")
 TURN_IN_PLACE = -1  # Trajectory.action of a nothing-afforded step
@@ -148,106 +149,6 @@ def failed_from_state(failed: jax.Array, go: jax.Array, chosen: jax.Array, execu
     return jnp.where(changed, False, failed | tried)
 
 
-def turn_in_place(scene: Scene, pose: jax.Array, key: jax.Array, angle: float, robot: RobotConfig = RobotConfig(),
-                  tolerance: float = 0.01) -> tuple[jax.Array, jax.Array]:
-    """The nothing-afforded move: pose (3,) after turning in place by `angle` rad to a random side, or to
-    the other side if the first is blocked, or the same pose if both are (returns (pose, turned () bool)).
-    A side is free when the robot's footprint is clear (`scene.footprint_clear`, `tolerance` m of overlap
-    allowed) at 1/3, 2/3 and all of the turn."""
-    first = jnp.where(jax.random.bernoulli(key), 1.0, -1.0)
-    sides = jnp.stack([first, -first])
-    frac = jnp.array([1 / 3, 2 / 3, 1.0])
-    yaws = pose[2] + sides[:, None] * angle * frac[None]                                  # (2, 3)
-    poses = jnp.concatenate([jnp.broadcast_to(pose[:2], (2, 3, 2)), yaws[..., None]], -1)
-    free = jax.vmap(jax.vmap(lambda p: footprint_clear(scene, p, robot, clearance=-tolerance)))(poses).all(-1)
-    yaw = jnp.where(free[0], yaws[0, -1], jnp.where(free[1], yaws[1, -1], pose[2]))
-    return jnp.stack([pose[0], pose[1], _wrap(yaw)]), jnp.any(free)
-
-
-def _wrap(a):
-    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
-
-
-def yaw_of(kind: jax.Array, quat: jax.Array) -> jax.Array:
-    """(K,) scene yaw of objects of `kind` (K,) at orientation quat (K, 4) (w, x, y, z): the heading of
-    the local x axis, or of the axis (local z) of a lying cylinder; 0 for spheres (as `random_scene`)."""
-    w, x, y, z = (quat[..., i] for i in range(4))
-    yaw_x = jnp.arctan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
-    yaw_z = jnp.arctan2(2 * (y * z - w * x), 2 * (x * z + w * y))
-    return jnp.where(kind == sc.SPHERE, 0.0, jnp.where(kind == sc.LYING_CYLINDER, yaw_z, yaw_x))
-
-
-def _room_index(ep: ph.Episode, n_slots: int) -> jax.Array:
-    """(K,) the room object of each episode slot; inactive slots get n_slots, which a scatter with
-    mode="drop" leaves out."""
-    return jnp.where(ep.active, ep.index, n_slots)
-
-
-def apply_outcome(scene: Scene, ep: ph.Episode, out: ph.Outcome) -> Scene:
-    """The scene after an episode: each active slot's object (at scene slot ep.index) gets its final
-    centre (x, y) and yaw. Inactive slots change nothing."""
-    idx = _room_index(ep, scene.n_slots)
-    xy = scene.xy.at[idx].set(out.object_pos[:, :2].astype(scene.xy.dtype), mode="drop")
-    yaw = scene.yaw.at[idx].set(yaw_of(ep.kind, out.object_quat).astype(scene.yaw.dtype), mode="drop")
-    return dataclasses.replace(scene, xy=xy, yaw=yaw)
-
-
-def simulated_mask(n_slots: int, ep: ph.Episode) -> jax.Array:
-    """(N,) bool: the room's objects that the episode simulates (its active slots)."""
-    return jnp.zeros(n_slots, bool).at[_room_index(ep, n_slots)].set(True, mode="drop")
-
-
-def near_robot(scene: Scene, pose: jax.Array, robot: RobotConfig = RobotConfig(), margin: float = 0.02) -> jax.Array:
-    """(N,) bool: valid objects whose footprint comes within `margin` (m) of the circle the robot's
-    footprint sweeps when it turns in place at `pose`."""
-    radius = 0.5 * math.hypot(robot.length, robot.width)
-    yaw, hx, hy, rho = sc.footprint(scene)
-    gap = sc.footprints_gap(pose[:2], 0.0, 0.0, 0.0, radius, scene.xy, yaw, hx, hy, rho)
-    return scene.valid & (gap < margin)
-
-
-def moved_objects(scene: Scene, ep: ph.Episode, out: ph.Outcome, threshold: float = 1e-3) -> jax.Array:
-    """(N,) bool: the room's objects that the episode simulated and moved more than `threshold` (m) on
-    the floor."""
-    travel = jnp.zeros(scene.n_slots).at[_room_index(ep, scene.n_slots)].set(
-        jnp.linalg.norm(out.object_pos[:, :2] - ep.pos[:, :2], axis=-1), mode="drop")
-    return simulated_mask(scene.n_slots, ep) & (travel > threshold)
-
-
-def missed_objects(scene: Scene, ep: ph.Episode, out: ph.Outcome, tolerance: float,
-                   robot: RobotConfig = RobotConfig()) -> jax.Array:
-    """(N,) bool: valid objects the episode did not simulate that overlap, by more than `tolerance` (m),
-    the robot's final footprint, or the final footprint of an object the episode moved by more than
-    `tolerance` deeper than that object's footprint overlapped it at the start. Every object rests on the
-    floor, so footprints decide; the growth matters for round objects, whose footprints overlap while
-    they touch (two spheres of radii r1 and r2 by (sqrt(r1) - sqrt(r2))^2)."""
-    simulated = simulated_mask(scene.n_slots, ep)
-    after = apply_outcome(scene, ep, out)
-    yaw, hx, hy, rho = sc.footprint(after)
-    pose = out.robot_pose
-    robot_gap = sc.footprints_gap(pose[:2], pose[2], 0.5 * robot.length, 0.5 * robot.width, 0.0,
-                                  after.xy, yaw, hx, hy, rho)
-    moved = moved_objects(scene, ep, out)
-    pair = lambda a: a[:, None]
-
-    def gaps(s, fp):
-        y, x, h, r = fp
-        return sc.footprints_gap(pair(s.xy), pair(y), pair(x), pair(h), pair(r),
-                                 s.xy[None], y[None], x[None], h[None], r[None])      # (N, N)
-    before, now = gaps(scene, sc.footprint(scene)), gaps(after, (yaw, hx, hy, rho))
-    deeper = (now < -tolerance) & (now < jnp.minimum(before, 0.0) - tolerance)
-    hit_by_moved = jnp.any(moved[:, None] & deeper, axis=0)
-    return scene.valid & ~simulated & ((robot_gap < -tolerance) | hit_by_moved)
-
-
-def overflows(scene: Scene, force: jax.Array, slots) -> jax.Array:
-    """() bool: some kind group has more forced valid objects than `slots` (its `PhysicsConfig.slots`)
-    holds, so that no episode can simulate them all."""
-    group = ph.kind_group(scene.kind)
-    counts = jnp.sum((force & scene.valid)[:, None] & (group[:, None] == jnp.arange(3)), axis=0)
-    return jnp.any(counts > jnp.asarray(slots))
-
-
 # ----------------------------------------------------------------------------------------------
 # The loop
 
@@ -321,8 +222,6 @@ class _Resimulation:
     overflow: jax.Array
 
 
-
-
 def _trajectory(steps: Step, end: WanderState, start: Scene) -> Trajectory:
     """The Trajectory of the stacked Step records (T,), the states closed by the final one."""
     cat = lambda seq, last: jnp.concatenate([seq, last[None]], 0)
@@ -338,7 +237,7 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
     (scene, pose, key) runs many rooms at once (classifiers: None for the "forward" and "oracle"
     policies, or shared with in_axes None). policy: "classifier", "forward" or "oracle" (static).
     rooms: with physics engine "warp", the most rooms vmapped at once (it sizes Warp's contact buffer).
-    progress: every step of every room advances the open `curiojax.progress` task "wander".
+    progress: every step of every room advances the open `curiojax.infra.progress` task "wander".
     Randomness per step t: fold_in(key, t) split into the scan noise, the tie-break of the priority
     order and the side of a nothing-afforded turn, so runs of different policies with one key share them.
     """
@@ -430,86 +329,3 @@ def make_wander(config: WanderConfig = WanderConfig(), policy: str = "classifier
 def final_scene(scene: Scene, traj: Trajectory) -> Scene:
     """The room at the end of a run (one, unbatched)."""
     return dataclasses.replace(scene, xy=traj.object_xy[-1], yaw=traj.object_yaw[-1])
-
-
-# ----------------------------------------------------------------------------------------------
-# Metrics
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class Metrics:
-    """A run's numbers (`metrics`), () or (K,) arrays; vmap adds a room axis. Counts are over the T steps.
-
-    steps; distance (m, robot x-y travel in all) and distance_per_action; action_counts (A + 1,): per
-    action, then nothing-afforded turns in place; no_affordance, stuck, flagged (missed among them, and
-    overflow among those); stalls and stalls_per_100 (per 100 steps); stalls_against_objects (the robot
-    touched an object it did not move) and its split stalls_by_kind (4,) by the first kind touched,
-    stalls_against_walls; push_events (object pushes, summed over steps), pushed_by_kind (4,) of them by
-    kind, objects_pushed (distinct objects pushed at least once) and objects_pushed_by_kind (4,). Spheres
-    and lying cylinders are where the robot drives through (it cannot drive over anything), so their
-    pushes are the 'driven through' counts.
-    """
-
-    steps: jax.Array
-    distance: jax.Array
-    distance_per_action: jax.Array
-    action_counts: jax.Array
-    no_affordance: jax.Array
-    stuck: jax.Array
-    flagged: jax.Array
-    missed: jax.Array
-    overflow: jax.Array
-    stalls: jax.Array
-    stalls_per_100: jax.Array
-    stalls_against_objects: jax.Array
-    stalls_by_kind: jax.Array
-    stalls_against_walls: jax.Array
-    push_events: jax.Array
-    pushed_by_kind: jax.Array
-    objects_pushed: jax.Array
-    objects_pushed_by_kind: jax.Array
-
-
-def metrics(traj: Trajectory, n_actions: int) -> Metrics:
-    """The `Metrics` of one run (jnp; vmap over a batch of Trajectories adds a room axis)."""
-    T = traj.action.shape[-1]
-    kinds = jnp.arange(4)
-    hist = jnp.sum(traj.action[..., None] == jnp.concatenate([jnp.arange(n_actions), jnp.array([TURN_IN_PLACE])]),
-                   axis=-2)
-    stall_obj = traj.stalled & (traj.first_kind >= 0)
-    kind_hit = traj.first_kind[..., None] == kinds                                        # (T, 4)
-    onehot = (traj.kind[..., None] == kinds) & traj.valid[..., None]                      # (N, 4)
-    pushes = traj.pushed.astype(jnp.int32)                                                # (T, N)
-    ever = jnp.any(traj.pushed, axis=-2)                                                  # (N,)
-    stalls = jnp.sum(traj.stalled, -1)
-    dist = jnp.sum(traj.distance, -1)
-    return Metrics(
-        steps=jnp.full_like(stalls, T), distance=dist, distance_per_action=dist / T, action_counts=hist,
-        no_affordance=jnp.sum(traj.no_affordance, -1), stuck=jnp.sum(traj.stuck, -1),
-        flagged=jnp.sum(traj.flagged, -1), missed=jnp.sum(traj.missed, -1), overflow=jnp.sum(traj.overflow, -1),
-        stalls=stalls,
-        stalls_per_100=100.0 * stalls / T,
-        stalls_against_objects=jnp.sum(stall_obj, -1),
-        stalls_by_kind=jnp.sum(stall_obj[..., None] & kind_hit, -2),
-        stalls_against_walls=jnp.sum(traj.stalled & (traj.first_kind < 0), -1),
-        push_events=jnp.sum(pushes, (-2, -1)),
-        pushed_by_kind=jnp.sum(jnp.sum(pushes, -2)[..., None] * onehot, -2),
-        objects_pushed=jnp.sum(ever, -1), objects_pushed_by_kind=jnp.sum(ever[..., None] & onehot, -2))
-
-
-def metrics_json(m: Metrics, angles_deg) -> dict:
-    """One run's `metrics` (unbatched) as plain JSON, fields in `Metrics` order: named actions and kinds."""
-    kinds = {name: i for i, name in enumerate(sc.KIND_NAMES)}
-    values = {f.name: np.asarray(getattr(m, f.name)) for f in dataclasses.fields(m)}
-    out = {k: (float(v) if v.dtype.kind == "f" else int(v)) for k, v in values.items() if v.ndim == 0}
-    out["distance"] = round(out["distance"], 4)
-    out["distance_per_action"] = round(out["distance_per_action"], 4)
-    out["stalls_per_100"] = round(out["stalls_per_100"], 3)
-    h = values["action_counts"]
-    out["actions_taken"] = {**{f"{a:+g} deg": int(h[i]) for i, a in enumerate(angles_deg)},
-                            "turn in place (nothing afforded)": int(h[-1])}
-    for key in ("stalls_by_kind", "pushed_by_kind", "objects_pushed_by_kind"):
-        out[key] = {name: int(values[key][i]) for name, i in kinds.items()}
-    out["spheres_pushed"] = out["objects_pushed_by_kind"]["sphere"]
-    out["lying_cylinders_pushed"] = out["objects_pushed_by_kind"]["lying cylinder"]
-    return out

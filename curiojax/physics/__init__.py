@@ -25,11 +25,11 @@ Modules: `config` (PhysicsConfig, Episode, Outcome), `episode` (episodes from sc
 model, controls, start state), `simulate` (the device step loop and its backends), `reference` (C,
 per-episode XML), `rollout` (C, one template).
 """
-from curiojax.physics.config import (ENGINES, WARP_INSTALL, Episode, Outcome, PhysicsConfig, kind_group,
+from curiojax.physics.config import (ENGINES, Episode, Outcome, PhysicsConfig, WARP_INSTALL, kind_group,
                                      resolve_engine, slots_for_every_object, warp_installed)
 from curiojax.physics.episode import _quat_of, corridor_distance, make_episode
-from curiojax.physics.model import (MESH_SEGMENTS, PARK_HEIGHT, ROBOT_CLEARANCE, WALL_NAMES, WALL_NORMALS,
-                                    controls, episode_mjcf, initial_qpos)
+from curiojax.physics.model import (MESH_SEGMENTS, PARK_HEIGHT, ROBOT_CLEARANCE, WALL_NAMES, WALL_NORMALS, controls,
+                                    episode_mjcf, initial_qpos)
 from curiojax.physics.reference import ReferencePool, cpu_worker, reference_outcome
 from curiojax.physics.rollout import RolloutEngine, rollout_config
 from curiojax.physics.simulate import BACKENDS, MjWarp, MjxJax, Trace, drop_flagged, make_labeller, make_simulator

@@ -15,9 +15,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from curiojax.errors import check
-from curiojax.spec import is_number
-from curiojax.scene import RobotConfig, Scene
+from curiojax.infra.errors import check
+from curiojax.infra.spec import is_number
+from curiojax.world.scene import RobotConfig, Scene
 
 ENGINES = ("mjx", "warp")  # who steps the model on the device: MJX in JAX, or MuJoCo Warp through MJX
 WARP_INSTALL = "pip install warp-lang==1.18.0"

@@ -11,9 +11,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from curiojax import scene as sc
 from curiojax.physics.config import Episode, PhysicsConfig, kind_group
-from curiojax.scene import Scene
+from curiojax.world import scene as sc
+from curiojax.world.scene import Scene
 
 
 def _quat_of(rot: jax.Array) -> jax.Array:

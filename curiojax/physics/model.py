@@ -49,9 +49,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from curiojax import scene as sc
-from curiojax.mjcf import cylinder_mesh_vertices
 from curiojax.physics.config import Episode, PhysicsConfig
+from curiojax.world import scene as sc
+from curiojax.world.mjcf import cylinder_mesh_vertices
 
 PARK_HEIGHT = 10.0  # (m) where empty slots float
 MESH_SEGMENTS = 16

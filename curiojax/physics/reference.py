@@ -2,7 +2,7 @@
 
 `reference_outcome(ep, config) -> Outcome` runs one unbatched episode (numpy in, numpy out) with the
 device engines' flag thresholds, checked at every step; it is what the tests hold MJX and Warp to, and the
-CPU engine ("c") of `curiojax.dataset`. `ReferencePool(config, processes).outcomes(eps) -> Outcome`
+CPU engine ("c") of `curiojax.data`. `ReferencePool(config, processes).outcomes(eps) -> Outcome`
 maps it over worker processes (numpy, any leading batch axes). Each episode compiles its own XML, with
 its true sizes in it (scaled meshes, no leaves written afterwards), so that the reference also checks how
 the device engines write an episode into their one compiled template.
@@ -82,7 +82,7 @@ def _reference_job(args) -> Outcome:
 
 class ReferencePool:
     """`reference_outcome` (C `mj_step`) for batches of episodes, over worker processes: the CPU physics
-    engine of `curiojax.dataset` (`curiojax bench physics`, "c_engine", times it against MJX).
+    engine of `curiojax.data` (`curiojax bench physics`, "c_engine", times it against MJX).
     processes: workers (default os.cpu_count(); 1 runs in this process). A context manager."""
 
     def __init__(self, config: PhysicsConfig = PhysicsConfig(), processes: int | None = None):

@@ -35,7 +35,7 @@ from curiojax.physics.config import Episode, Outcome, PhysicsConfig
 from curiojax.physics.episode import make_episode
 from curiojax.physics.model import (WALL_NAMES, WALL_NORMALS, _heading_quat, _inertia, controls, episode_mjcf,
                                     initial_qpos)
-from curiojax.scene import Scene
+from curiojax.world.scene import Scene
 
 # Warp's constraint rows that name a contact (efc_id is then the contact's index)
 _CONTACT_ROWS = tuple(int(t) for t in (mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTIONLESS,
