@@ -28,13 +28,16 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _grid_api() -> SimpleNamespace:
-    """The grid's names from the package on the path: today's stage folders, or a baseline's flat modules."""
-    try:
+    """The grid's names from the package on the path: today's stage folders, or a baseline's flat modules.
+    Told apart by the package's files, not by trying an import: an editable install would serve today's
+    subpackages under a baseline's `curiojax` (setuptools' finder maps the children of the name it installed)."""
+    import curiojax
+    if (Path(curiojax.__file__).parent / "grid.py").exists():  # a revision before the stage folders
+        from curiojax.grid import PAPER_CELLS, GridConfig, LearnData, bytes_per_ordering, run_grid
+    else:
         from curiojax.data.file import LearnData
         from curiojax.learning.grid import bytes_per_ordering, run_grid
         from curiojax.learning.grid_config import PAPER_CELLS, GridConfig
-    except ImportError:  # a revision before the stage folders
-        from curiojax.grid import PAPER_CELLS, GridConfig, LearnData, bytes_per_ordering, run_grid
     return SimpleNamespace(LearnData=LearnData, run_grid=run_grid, bytes_per_ordering=bytes_per_ordering,
                            PAPER_CELLS=PAPER_CELLS, GridConfig=GridConfig)
 
