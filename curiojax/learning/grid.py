@@ -198,6 +198,11 @@ def start(data: LearnData, cfg: GridConfig, sel: Selected) -> Started:
     return Started(pool, lanes, boot)
 
 
+def _size_of_runs(cfg: GridConfig) -> list[int]:
+    """The bootstrap size (its index in `GridConfig.bootstrap_sizes`) of each distinct cell's run."""
+    return [cfg.bootstrap_sizes.index(cfg.cells[i].n_bootstrap) for i in distinct_cells(cfg.cells)[0]]
+
+
 def _flat(x):
     return x.reshape((-1,) + x.shape[3:])
 
@@ -209,7 +214,7 @@ def run_streams(cfg: GridConfig, sel: Selected, st: Started) -> StreamResult:
     first, _ = distinct_cells(cfg.cells)
     runs = [cfg.cells[i] for i in first]
     n_runs = len(runs)
-    u_of = jnp.asarray([cfg.bootstrap_sizes.index(s.n_bootstrap) for s in runs])
+    u_of = jnp.asarray(_size_of_runs(cfg))
 
     def per_run(x):
         x = x.reshape((n_ord, n_u, n_actions) + x.shape[1:])[:, u_of]             # (O, runs, A, ...)
@@ -228,7 +233,7 @@ def score(data: LearnData, XT_test: jax.Array, cfg: GridConfig, sel: Selected, r
     runs at `score_at`. XT_test: (d, n_test) the test features."""
     n_ord, n_u, n_actions = sel.top.shape[:3]
     first, run_of = distinct_cells(cfg.cells)
-    u_list = [cfg.bootstrap_sizes.index(cfg.cells[i].n_bootstrap) for i in first]
+    u_list = _size_of_runs(cfg)
     n_runs = len(first)
     top, offset, scale = sel.top, sel.offset, sel.scale
     w, b = weights(res)
