@@ -403,3 +403,27 @@ def test_ceiling_is_the_batch_svm_of_its_bias_on_all_candidates(scaling, bias):
     if scaling == "none":   # [learn] ceiling_passes is the budget: 3 passes (outer iterations) are too few
         short = batch_ceiling(data, (0,), m, 10, svm, scaling, passes=3)
         assert not bool(short["converged"][0])
+
+
+def test_ceiling_solves_the_actions_one_after_the_other_on_a_cpu_as_side_by_side(monkeypatch):
+    """On a CPU the ceiling's actions are solved one at a time (`ceiling.SIDE_BY_SIDE`: vmapped, each
+    problem would run as long as the slowest); side by side, as an accelerator does, the same models to
+    the solver's tolerance, each converged on its own budget of outer iterations."""
+    from curiojax.experiment import ceiling
+    from curiojax.learning import learner
+    rng = np.random.default_rng(5)
+    n, n_test, d, m = 400, 200, 30, 12
+    X = rng.normal(size=(n + n_test, d)).astype(np.float32)
+    # three actions of unequal difficulty, so that their solvers need different numbers of iterations
+    y = np.stack([(X[:, 3 * a:3 * a + 3].sum(1) + s * rng.normal(size=n + n_test) > 0)
+                  for a, s in enumerate((0.1, 0.8, 2.0))]).astype(np.int32)
+    data = LearnData.create(X[:n], y[:, :n], X[n:], y[:, n:])
+    svm = learner.SVMConfig()
+    assert ceiling.SIDE_BY_SIDE.get(jax.default_backend()) == 1
+    alone = batch_ceiling(data, (0, 1, 2), m, 10, svm, "pool")
+    monkeypatch.setattr(ceiling, "SIDE_BY_SIDE", {})
+    together = batch_ceiling(data, (0, 1, 2), m, 10, svm, "pool")
+    assert alone["converged"].all() and together["converged"].all()
+    assert len(set(alone["passes"].tolist())) > 1
+    np.testing.assert_allclose(alone["decision"], together["decision"], atol=0.01 * np.abs(together["decision"]).max())
+    np.testing.assert_allclose(alone["accuracy"], together["accuracy"], atol=1 / n_test)

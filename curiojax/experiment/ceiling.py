@@ -1,7 +1,7 @@
 """The batch ceiling: the learner's pipeline with every training candidate labelled, in two jitted
 stages (ReliefF on the whole pool, `ceiling_features`; then the batch SVM of [learn]'s bias on the
-selected, scaled features, the actions side by side, `ceiling_fit`); `batch_ceiling` runs both and
-scores them."""
+selected, scaled features, `ceiling_fit`: the actions one after the other on a CPU, side by side
+elsewhere, `SIDE_BY_SIDE`); `batch_ceiling` runs both and scores them."""
 from __future__ import annotations
 
 import dataclasses
@@ -15,6 +15,12 @@ from curiojax.data.file import LearnData
 from curiojax.experiment import config as cf
 from curiojax.learning import batch_svm, grid, learner, scores
 from curiojax.learning.scaling import pool_stats
+
+# Actions solved side by side (vmapped), by platform (others: all at once). Vmapped, the solver's loops
+# run until the slowest action converges, the finished ones masked but computed: a CPU pays for that
+# work (paper world: 2,028-14,044 outer iterations, so 7 side by side cost 98,000 problem-iterations
+# for 44,000 needed), an accelerator's launch-bound steps do not.
+SIDE_BY_SIDE = {"cpu": 1}
 
 
 def batch_ceiling(data: LearnData, actions: tuple[int, ...], m: int, k: int, svm: learner.SVMConfig,
@@ -84,5 +90,5 @@ def ceiling_fit(X, Y, X_test, Y_test, tops, svm: learner.SVMConfig, scaling: str
                           train_accuracy=jnp.mean((f_train > 0) == (y == 1)), converged=fit.converged,
                           passes=fit.passes, gap=fit.gap, decision=f_test)
 
-    # vmapped: the solver's loops are sequential chains of small steps, so the actions run side by side.
-    return jax.vmap(one)(tops, Y, Y_test)
+    group = SIDE_BY_SIDE.get(jax.default_backend(), tops.shape[0])
+    return jax.lax.map(lambda a: one(*a), (tops, Y, Y_test), batch_size=group)

@@ -294,7 +294,9 @@ def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfi
     # candidate axis. Built by broadcasting so XLA fuses them into the intersection kernel.
     el_t = el.reshape(tr, 1, t, 1, 1)
     az_t = az.reshape(1, tc, 1, t, 1) + pose[2]
-    d_tiles = _grid_dirs(el_t, az_t)                                                # (Tr, Tc, t, t, 1, 3)
+    # Materialised (the barrier): fused into the intersection kernels, the directions' sines and cosines
+    # were evaluated again for every (ray, candidate) in each of them (6% of a scan on a CPU).
+    d_tiles = jax.lax.optimization_barrier(_grid_dirs(el_t, az_t))                # (Tr, Tc, t, t, 1, 3)
     take = lambda a: a[idx][:, :, None, None]                                       # (Tr, Tc, 1, 1, K, ...)
     o_loc, d_loc = _local(take(prims.rot), take(prims.centre), origin, d_tiles)
     t_obj = convex_hit(o_loc, d_loc, take(prims.half), take(prims.quad), take(prims.r2))
@@ -315,7 +317,7 @@ def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfi
         rows_of, cols_of = jnp.divmod(redo, tc)
         el_r = el.reshape(tr, t)[rows_of][:, :, None]                               # (B, t, 1)
         az_r = az.reshape(tc, t)[cols_of][:, None, :] + pose[2]                     # (B, 1, t)
-        d_redo = _grid_dirs(el_r, az_r).reshape(-1, 3)
+        d_redo = jax.lax.optimization_barrier(_grid_dirs(el_r, az_r).reshape(-1, 3))  # as d_tiles
         exact = jnp.minimum(environment_hit(origin, d_redo, scene.room_size, scene.wall_height),
                             cast_dense(prims, origin, d_redo)).reshape(budget, t, t)
         hit = hit.at[redo].set(jnp.where((bad_rays[redo] > 0)[:, None, None], exact, hit[redo]))
