@@ -78,8 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="objects simulated per action: the nearest to its path of each kind (default 4 4 6)")
     p.add_argument("--out", help="PNG picture of the seven simulated paths")
     p.add_argument("--engine", type=_engine, choices=("auto", "c", "mjx", "warp"), default="auto",
-                   help="who steps the physics: C mj_step, MJX or MuJoCo Warp; auto (default): C on a CPU, "
-                        "else MJX, as [data] engine")
+                   help="who steps the physics: C mj_step, MJX or MuJoCo Warp; auto (default): C, as [data] "
+                        "engine")
     p.add_argument("--allow-overlap", action="store_true",
                    help="with --scene: simulate from a pose whose footprint overlaps an object or a wall")
     p.set_defaults(func=_command("label"))

@@ -272,7 +272,7 @@ def test_real_physics_end_to_end_mjx_and_c_engines(tmp_path, capsys):
 
 
 def test_engine_is_checked_and_resolved():
-    assert DataConfig(train_poses=2, test_poses=1).engine == ("c" if jax.default_backend() == "cpu" else "mjx")
+    assert DataConfig(train_poses=2, test_poses=1).engine == "c"
     with pytest.raises(ConfigError, match="engine must be one of auto, mjx, warp, c"):
         DataConfig(engine="gpu")
     from curiojax.experiment import config

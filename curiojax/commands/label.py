@@ -33,7 +33,7 @@ def _device_engine(eps: ph.Episode, config: ph.PhysicsConfig, trace: bool):
 
 
 def main(args) -> int:
-    # auto: C on a CPU (no MJX compilation), else MJX, as [data] engine resolves it
+    # auto: C, as [data] engine resolves it
     engine = ph.resolve_engine(args.engine, "--engine", '"c", "mjx", "auto"')
     # the C engine picks its own model (`physics.rollout_config`), as [data] engine = "c" does
     config = ph.PhysicsConfig(slots=tuple(args.slots or ph.PhysicsConfig().slots),

@@ -38,7 +38,7 @@ class DataConfig:
     step, on the device), "warp" (the same through MuJoCo Warp, `physics.PhysicsConfig.engine` "warp":
     needs warp-lang), "c" (MuJoCo's C `mj_step` through `mujoco.rollout` on the host's threads,
     `physics.RolloutEngine`, on the model of engine "warp": primitive cylinders) or "auto" (resolved at
-    construction: "c" when JAX's default backend is the CPU, else "mjx"); the resolved engine is in the
+    construction: "c", `physics.resolve_engine`); the resolved engine is in the
     hash. physics: the labels (`physics.PhysicsConfig`); engine "mjx" and "warp" set physics.engine.
     density: objects per m² (sets objects from room_size). wall_margin, turn_clearance: how the robot is
     set down (`scene.RobotConfig`). rolling_mass, blocking_mass: per-kind masses (`PhysicsConfig`). These
@@ -58,8 +58,8 @@ class DataConfig:
                             hi=65_536, optional=True, shown=f"not set: the largest that fits, at most {AUTO_BATCH}")
     engine: str = key("auto", 'who steps the physics: `"mjx"` inside the jitted step on the device, `"warp"` '
                       'the same through MuJoCo Warp (needs `pip install warp-lang==1.18.0`), `"c"` C MuJoCo on the '
-                      'host\'s cores (`mujoco.rollout` on Warp\'s model, same checks), `"auto"`: `"c"` when JAX '
-                      'runs on the CPU, else `"mjx"` (the resolved engine is in the data hash)', choices=ENGINES)
+                      'host\'s cores (`mujoco.rollout` on Warp\'s model, same checks), `"auto"`: `"c"`, the '
+                      'fastest measured on a CPU and on one H100 (the resolved engine is in the data hash)', choices=ENGINES)
     density: float | None = key(None, "objects per m² of floor; when set, objects = round(density × room_size²)",
                                 float, lo=0.0, hi=10.0, optional=True, shown="not set: `objects`")
     wall_margin: float = key(0.0, "a further gap (m) the robot keeps from the walls when it is set down",

@@ -29,10 +29,12 @@ def warp_installed() -> bool:
 
 
 def resolve_engine(engine: str, field: str = "engine", others: str = '"mjx", "c", "auto"') -> str:
-    """The engine a name stands for: "auto" is "c" when JAX runs on the CPU, else "mjx"; "warp" is
-    refused (ConfigError on `field`) without warp-lang installed. others: the choices the message offers."""
+    """The engine a name stands for: "auto" is "c", C MuJoCo on the host's cores, the fastest measured on
+    a CPU and on one H100 with 16 host cores (the paper's data in 67 s, MJX-JAX's in 176 s: docs/design.md,
+    "Engines"); "warp" is refused (ConfigError on `field`) without warp-lang installed. others: the choices
+    the message offers."""
     if engine == "auto":
-        return "c" if jax.default_backend() == "cpu" else "mjx"
+        return "c"
     if engine == "warp":
         check(warp_installed(), field, f'"warp" with warp-lang installed ({WARP_INSTALL}), or {others}', engine)
     return engine
