@@ -295,7 +295,7 @@ def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfi
     el_t = el.reshape(tr, 1, t, 1, 1)
     az_t = az.reshape(1, tc, 1, t, 1) + pose[2]
     # Materialised (the barrier): fused into the intersection kernels, the directions' sines and cosines
-    # were evaluated again for every (ray, candidate) in each of them (6% of a scan on a CPU).
+    # were evaluated again for every (ray, candidate) in each of them (9% of `scan_raw` on a CPU).
     d_tiles = jax.lax.optimization_barrier(_grid_dirs(el_t, az_t))                # (Tr, Tc, t, t, 1, 3)
     take = lambda a: a[idx][:, :, None, None]                                       # (Tr, Tc, 1, 1, K, ...)
     o_loc, d_loc = _local(take(prims.rot), take(prims.centre), origin, d_tiles)
