@@ -419,10 +419,15 @@ def test_ceiling_solves_the_actions_one_after_the_other_on_a_cpu_as_side_by_side
                   for a, s in enumerate((0.1, 0.8, 2.0))]).astype(np.int32)
     data = LearnData.create(X[:n], y[:, :n], X[n:], y[:, n:])
     svm = learner.SVMConfig()
-    assert ceiling.SIDE_BY_SIDE.get(jax.default_backend()) == 1
+    assert ceiling.SIDE_BY_SIDE["cpu"] == 1
+    monkeypatch.setitem(ceiling.SIDE_BY_SIDE, jax.default_backend(), 1)
+    jax.clear_caches()   # the group size is read when `ceiling_fit` is traced
     alone = batch_ceiling(data, (0, 1, 2), m, 10, svm, "pool")
     monkeypatch.setattr(ceiling, "SIDE_BY_SIDE", {})
+    jax.clear_caches()
     together = batch_ceiling(data, (0, 1, 2), m, 10, svm, "pool")
+    monkeypatch.undo()
+    jax.clear_caches()
     assert alone["converged"].all() and together["converged"].all()
     assert len(set(alone["passes"].tolist())) > 1
     np.testing.assert_allclose(alone["decision"], together["decision"], atol=0.01 * np.abs(together["decision"]).max())
