@@ -30,12 +30,13 @@ from curiojax.world.scene import place_robot, random_scene
 def _module_at(revision: str):
     src = subprocess.run(["git", "show", f"{revision}:curiojax/perception/scanner.py"], check=True,
                          capture_output=True, text=True).stdout
-    path = Path(tempfile.mkdtemp()) / "scanner_at_revision.py"
-    path.write_text(src)
-    spec = importlib.util.spec_from_file_location("scanner_at_revision", path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod   # its dataclasses look their module up
-    spec.loader.exec_module(mod)
+    with tempfile.TemporaryDirectory() as tmp:   # the file is read once, when the module is run
+        path = Path(tmp) / "scanner_at_revision.py"
+        path.write_text(src)
+        spec = importlib.util.spec_from_file_location("scanner_at_revision", path)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = mod   # its dataclasses look their module up
+        spec.loader.exec_module(mod)
     return mod
 
 
