@@ -243,3 +243,39 @@ def test_bad_config_names_the_field():
         sn.ScannerConfig(tile=7)
     with pytest.raises(ConfigError, match="noise"):
         sn.ScannerConfig(noise=-1.0)
+
+
+def _scan_with_levels(monkeypatch, levels, scene, pose, cfg):
+    monkeypatch.setattr(sn, "LEVELS", levels)
+    return jax.jit(lambda s, p: sn.scan_raw(s, p, cfg))(scene, pose)  # a new function: LEVELS is read when traced
+
+
+@pytest.fixture(scope="module")
+def crowded():
+    """A room of 100 objects in 3 x 3 m (the paper's density): many tiles meet several objects."""
+    key = jax.random.PRNGKey(11)
+    scene = random_scene(key, sc.SceneConfig(n_objects=100, room_size=3.0))
+    return place_robot(jax.random.fold_in(key, 2), scene)
+
+
+def test_candidate_levels_give_the_hits_of_testing_every_slot(monkeypatch, crowded):
+    """Within the levels' budgets the scan is the one that tests all K slots of every tile, bit for bit."""
+    pose, scene = crowded
+    assert sn._levels(FULL.candidates, 2025) == [(2, 2025), (4, 1013), (8, 507)]
+    levelled, info = _scan_with_levels(monkeypatch, sn.LEVELS, scene, pose, FULL)
+    every, info_every = _scan_with_levels(monkeypatch, ((None, 1.0),), scene, pose, FULL)
+    np.testing.assert_array_equal(np.asarray(levelled), np.asarray(every))
+    assert int(info.uncertified_rays) == int(info_every.uncertified_rays)
+
+
+def test_tiles_over_a_level_budget_fall_back_exactly(monkeypatch, crowded):
+    """Tiles left out of a level are certified against the first candidate they did not test, so their
+    rays fall back to every object: the ranges stay exact, with more rays uncertified."""
+    pose, scene = crowded
+    cfg = sn.ScannerConfig(noise=0.0, fallback_rays=720 * 720)
+    base = _scan_with_levels(monkeypatch, sn.LEVELS, scene, pose, cfg)[1]
+    ranges, info = _scan_with_levels(monkeypatch, ((1, 1.0), (None, 0.01)), scene, pose, cfg)
+    assert int(info.uncertified_rays) > int(base.uncertified_rays) + 1000 and int(info.inexact_rays) == 0
+    origin, dirs = world_rays(pose, cfg)
+    dense = jax.jit(sn.cast_rays, static_argnums=3)(scene, jnp.asarray(origin), jnp.asarray(dirs), cfg.max_range)
+    np.testing.assert_allclose(np.asarray(ranges), np.asarray(dense), atol=1e-4)

@@ -23,8 +23,9 @@ so one branch-free formula handles every kind and orientation.
 
 Culling (exact): rays are grouped in tiles of `tile` x `tile` rays. Each object's bounding sphere
 subtends an angular box as seen from the scanner; for each tile the `candidates` nearest objects
-whose angular box meets the tile are tested. A ray is certified when its hit is nearer than the
-nearest object left out of its tile (`near_dist` of candidate K+1); the tiles holding the few
+whose angular box meets the tile are tested, in `LEVELS`: every tile its first two, the tiles that meet
+most objects the rest. A ray is certified when its hit is nearer than the nearest object left out of
+its tile's tests (candidate K+1, or the first a level's budget left out); the tiles holding the few
 uncertified rays (as many tiles as `fallback_rays` rays fill, those with most uncertified rays first)
 are cast again against every object. `ScanInfo.inexact_rays` counts rays
 beyond that budget, which is 0 unless the budget is set too small.
@@ -204,11 +205,17 @@ def convex_hit(o: jax.Array, d: jax.Array, half: jax.Array, quad: jax.Array, r2:
 
 def _local(prims_rot, prims_centre, origin, d):
     """Ray origin and direction in each object's frame. rot (..., 3, 3), d (..., 3) -> (..., 3)."""
+    return _local_origin(prims_rot, prims_centre, origin), _local_direction(prims_rot, d)
+
+
+def _local_origin(prims_rot, prims_centre, origin):
     o = origin - prims_centre
-    o_loc = jnp.sum(prims_rot * o[..., :, None], axis=-2)
-    d_loc = jnp.stack([prims_rot[..., 0, i] * d[..., 0] + prims_rot[..., 1, i] * d[..., 1]
-                       + prims_rot[..., 2, i] * d[..., 2] for i in range(3)], -1)
-    return o_loc, d_loc
+    return jnp.sum(prims_rot * o[..., :, None], axis=-2)
+
+
+def _local_direction(prims_rot, d):
+    return jnp.stack([prims_rot[..., 0, i] * d[..., 0] + prims_rot[..., 1, i] * d[..., 1]
+                      + prims_rot[..., 2, i] * d[..., 2] for i in range(3)], -1)
 
 
 def environment_hit(origin: jax.Array, d: jax.Array, room_size: jax.Array, wall_height: jax.Array) -> jax.Array:
@@ -268,14 +275,37 @@ def _tile_candidates(prims: Primitives, origin, yaw, el, az, config: ScannerConf
     az_ok = az_diff <= az_half[:, None] + daz[None] + eps                                       # (Tc, N)
     meets = (el_ok[:, None, :] & az_ok[None, :, :]) | inside[None, None]
     meets = meets & prims.valid[None, None]
-    near = jnp.where(meets, jnp.maximum(dist - radius, 0.0)[None, None], jnp.inf)
+    gap = jnp.maximum(dist - radius, 0.0)
     n = prims.valid.shape[0]
     k = min(config.candidates, n)
-    if k < n:
-        neg, idx = jax.lax.top_k(-near, k + 1)
-        return idx[..., :k], -neg[..., :k], -neg[..., k]
-    order = jnp.argsort(near, axis=-1)
-    return order, jnp.take_along_axis(near, order, -1), jnp.full(near.shape[:2], jnp.inf)
+    # The objects ranked once by distance (ties: lower index first, as top_k would), then each tile takes the
+    # first k + 1 that meet it: the ranks of a cumulative count instead of a top_k per tile, which XLA:CPU
+    # sorts whole (a fifth of the data step's time).
+    order = jnp.argsort(gap, stable=True)
+    meets = meets[..., order]
+    seen = jnp.cumsum(meets, axis=-1, dtype=jnp.int32)                                # (Tr, Tc, N)
+    slot = jnp.sum(seen[..., None] <= jnp.arange(k + 1), axis=-2)                     # (Tr, Tc, k + 1)
+    found = slot < n
+    slot = jnp.minimum(slot, n - 1)
+    idx = order[slot]
+    near = jnp.where(found, gap[idx], jnp.inf)
+    return idx[..., :k], near[..., :k], near[..., k]  # slot k: the nearest left out (inf when none is)
+
+
+LEVELS = ((2, 1.0), (4, 0.5), (None, 0.25))  # (candidate slots tested up to, share of the tiles)
+
+
+def _levels(k: int, n_tiles: int) -> list[tuple[int, int]]:
+    """LEVELS for K candidates and T tiles: [(slots up to, tiles)], the slots rising to K, the first
+    level over all tiles."""
+    out = []
+    for hi, share in LEVELS:
+        hi = k if hi is None else min(hi, k)
+        if not out or hi > out[-1][0]:
+            out.append((hi, n_tiles if not out else max(1, min(n_tiles, math.ceil(share * n_tiles)))))
+    if out[-1][0] < k:
+        out.append((k, out[-1][1]))
+    return out
 
 
 def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfig()) -> tuple[jax.Array, ScanInfo]:
@@ -297,20 +327,44 @@ def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfi
     # Materialised (the barrier): fused into the intersection kernels, the directions' sines and cosines
     # were evaluated again for every (ray, candidate) in each of them (9% of `scan_raw` on a CPU).
     d_tiles = jax.lax.optimization_barrier(_grid_dirs(el_t, az_t))                # (Tr, Tc, t, t, 1, 3)
-    take = lambda a: a[idx][:, :, None, None]                                       # (Tr, Tc, 1, 1, K, ...)
-    o_loc, d_loc = _local(take(prims.rot), take(prims.centre), origin, d_tiles)
-    t_obj = convex_hit(o_loc, d_loc, take(prims.half), take(prims.quad), take(prims.r2))
-    t_obj = jnp.where(jnp.isfinite(cand_near)[:, :, None, None], t_obj, jnp.inf).min(axis=-1)
-    t_env = environment_hit(origin, d_tiles[..., 0, :], scene.room_size, scene.wall_height)
-    hit = jnp.minimum(t_env, t_obj)                                                 # (Tr, Tc, t, t)
-    uncertified = ~(hit <= cert[:, :, None, None])
+    n_tiles = tr * tc
+    take = lambda a: a[idx].reshape((n_tiles, 1, 1) + idx.shape[2:] + a.shape[1:])  # (T, 1, 1, K, ...)
+    rot, half, quad, r2 = (take(a) for a in (prims.rot, prims.half, prims.quad, prims.r2))
+    o_loc = _local_origin(rot, take(prims.centre), origin)
+    near = cand_near.reshape(n_tiles, 1, 1, -1)
+    d_flat = d_tiles.reshape((n_tiles,) + d_tiles.shape[2:])                       # (T, t, t, 1, 3)
+
+    def slots(lo: int, hi: int, tiles=None):
+        """(T or M, t, t): the nearest hit among candidate slots lo ... hi - 1 of every tile (or of `tiles`)."""
+        sel = (lambda a: a) if tiles is None else (lambda a: a[tiles])
+        cut = lambda a, axis: jax.lax.slice_in_dim(sel(a), lo, hi, axis=axis)      # noqa: E731
+        t_s = convex_hit(cut(o_loc, -2), _local_direction(cut(rot, -3), sel(d_flat)), cut(half, -2),
+                         cut(quad, -2), cut(r2, -1))
+        return jnp.where(jnp.isfinite(cut(near, -1)), t_s, jnp.inf).min(axis=-1)
+
+    # Slots in levels: every tile tests its first few candidates, the tiles with most candidates the
+    # rest (half the tiles meet no object and a quarter one, yet all K slots were tested everywhere). A
+    # tile's rays are certified against the nearest candidate it did not test, so a tile over a level's
+    # budget falls back like any other; within the budgets the hits are those of testing all K.
+    bounds = _levels(idx.shape[-1], n_tiles)
+    t_obj = slots(0, bounds[0][0])
+    tested = jnp.full(n_tiles, bounds[0][0])
+    n_meet = jnp.sum(jnp.isfinite(cand_near), axis=-1).reshape(n_tiles)
+    if len(bounds) > 1:
+        _, most = jax.lax.top_k(n_meet, bounds[1][1])
+        for (lo, _), (hi, m) in zip(bounds, bounds[1:]):
+            t_obj = t_obj.at[most[:m]].set(jnp.minimum(t_obj[most[:m]], slots(lo, hi, most[:m])))
+            tested = tested.at[most[:m]].set(hi)
+    left_out = jnp.concatenate([cand_near.reshape(n_tiles, -1), cert.reshape(n_tiles, 1)], axis=1)
+    cert = jnp.take_along_axis(left_out, tested[:, None], axis=1)[:, :, None]      # (T, 1, 1)
+    t_env = environment_hit(origin, d_flat[..., 0, :], scene.room_size, scene.wall_height)
+    hit = jnp.minimum(t_env, t_obj)                                                 # (T, t, t)
+    uncertified = ~(hit <= cert)
 
     # Fallback, tile by tile: a top_k over tile flags and a gather/scatter of whole tiles stay cheap on
     # a GPU, where compacting single rays out of the image (a cumsum over every ray) cost 8x the scan.
-    n_tiles = tr * tc
     budget = min(-(-config.fallback_rays // (t * t)), n_tiles)
-    bad_rays = jnp.sum(uncertified, axis=(2, 3)).reshape(n_tiles)
-    hit = hit.reshape(n_tiles, t, t)
+    bad_rays = jnp.sum(uncertified, axis=(1, 2))
     n_unc = jnp.sum(bad_rays)
     if budget > 0:
         _, redo = jax.lax.top_k(bad_rays, budget)
