@@ -11,7 +11,8 @@ Compilation: XLA's own compile seconds and the compilation cache's hits and miss
 batches, and the grid and the ceiling run a second time, warm, on the same data (unless --no-warm).
 Writes the results folder and the JSON. `--runs 2`: the same command twice, each in a fresh process
 with a fresh results folder (under --out as first/ and second/, else temporary) and dataset cache but
-one compilation cache (default: a new temporary folder, so that the first run is cold): both runs'
+one compilation cache (default: a new temporary folder, so that the first run is cold); with --cache
+the datasets stay, as data0/ and data1/ in it; both runs'
 stage times and peak memory side by side in
 results/bench/<config name>-compile-cache-<platform>.json.
 """
@@ -64,7 +65,7 @@ def _twice(args) -> int:
         for i in range(2):
             j = Path(tmp) / f"run{i}.json"
             out = f"{args.out}/{('first', 'second')[i]}" if args.out else f"{tmp}/out{i}"
-            argv = [sys.executable, __file__, args.config, "--out", out, "--cache", f"{tmp}/data{i}",
+            argv = [sys.executable, __file__, args.config, "--out", out, "--cache", f"{args.cache or tmp}/data{i}",
                     "--json", str(j), "--compile-cache", cc, "--no-warm"] + (["--engine", args.engine] if args.engine
                                                                                else [])
             t0 = time.perf_counter()
@@ -80,7 +81,7 @@ def _twice(args) -> int:
               "wall_s": {name: pair(lambda r: r["wall_s"][name]) for name in runs[0]["wall_s"]},
               **{key: pair(lambda r: r[key]) for key in ("process_wall_s", "compilation", "parts_s", "peak_rss_gib")},
               "data": runs[0]["data"],
-              "same_tables": runs[0]["tables_sha256"] == runs[1]["tables_sha256"]}
+              "same_tables": runs[0]["tables_sha256"] == runs[1]["tables_sha256"], "tables_sha256": runs[0]["tables_sha256"]}
     write_text_atomic(json_path, json.dumps(result, indent=1) + "\n")
     print(json.dumps(result["wall_s"]), json.dumps(result["compilation"]), file=sys.stderr)
     print(json_path)

@@ -245,9 +245,11 @@ def test_bad_config_names_the_field():
         sn.ScannerConfig(noise=-1.0)
 
 
-def _scan_with_levels(monkeypatch, levels, scene, pose, cfg):
-    monkeypatch.setattr(sn, "LEVELS", levels)
-    return jax.jit(lambda s, p: sn.scan_raw(s, p, cfg))(scene, pose)  # a new function: LEVELS is read when traced
+def _scan(casting, scene, pose, cfg, monkeypatch=None, levels=None):
+    if levels is not None:
+        monkeypatch.setattr(sn, "LEVELS", levels)
+    # a new function each time: LEVELS is read when it is traced
+    return jax.jit(lambda s, p: sn.scan_raw(s, p, cfg, casting))(scene, pose)
 
 
 @pytest.fixture(scope="module")
@@ -258,14 +260,15 @@ def crowded():
     return place_robot(jax.random.fold_in(key, 2), scene)
 
 
-def test_candidate_levels_give_the_hits_of_testing_every_slot(monkeypatch, crowded):
-    """Within the levels' budgets the scan is the one that tests all K slots of every tile, bit for bit."""
+def test_castings_give_the_same_ranges_bit_for_bit(crowded):
+    """The ranked candidates tested in levels are the top_k's candidates tested in every slot."""
     pose, scene = crowded
     assert sn._levels(FULL.candidates, 2025) == [(2, 2025), (4, 1013), (8, 507)]
-    levelled, info = _scan_with_levels(monkeypatch, sn.LEVELS, scene, pose, FULL)
-    every, info_every = _scan_with_levels(monkeypatch, ((None, 1.0),), scene, pose, FULL)
+    levelled, info = _scan("ranked-levels", scene, pose, FULL)
+    every, info_every = _scan("top-k", scene, pose, FULL)
     np.testing.assert_array_equal(np.asarray(levelled), np.asarray(every))
     assert int(info.uncertified_rays) == int(info_every.uncertified_rays)
+    assert sn.PLATFORM_CASTING.get(jax.default_backend(), "top-k") in sn.CASTINGS
 
 
 def test_tiles_over_a_level_budget_fall_back_exactly(monkeypatch, crowded):
@@ -273,8 +276,8 @@ def test_tiles_over_a_level_budget_fall_back_exactly(monkeypatch, crowded):
     rays fall back to every object: the ranges stay exact, with more rays uncertified."""
     pose, scene = crowded
     cfg = sn.ScannerConfig(noise=0.0, fallback_rays=720 * 720)
-    base = _scan_with_levels(monkeypatch, sn.LEVELS, scene, pose, cfg)[1]
-    ranges, info = _scan_with_levels(monkeypatch, ((1, 1.0), (None, 0.01)), scene, pose, cfg)
+    base = _scan("ranked-levels", scene, pose, cfg)[1]
+    ranges, info = _scan("ranked-levels", scene, pose, cfg, monkeypatch, ((1, 1.0), (None, 0.01)))
     assert int(info.uncertified_rays) > int(base.uncertified_rays) + 1000 and int(info.inexact_rays) == 0
     origin, dirs = world_rays(pose, cfg)
     dense = jax.jit(sn.cast_rays, static_argnums=3)(scene, jnp.asarray(origin), jnp.asarray(dirs), cfg.max_range)

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -251,9 +252,9 @@ def cast_rays(scene: Scene, origin: jax.Array, dirs: jax.Array, max_range: float
 # ----------------------------------------------------------------------------------------------
 # The scan
 
-def _tile_candidates(prims: Primitives, origin, yaw, el, az, config: ScannerConfig):
-    """Per tile, the indices (Tr, Tc, K) of the K nearest objects whose angular bounding box meets it,
-    and the near distance (Tr, Tc) of the nearest object left out (inf when none)."""
+def _tile_meets(prims: Primitives, origin, yaw, el, az, config: ScannerConfig):
+    """Each object's near distance gap (N,) (its bounding sphere's, 0 from inside) and whether its
+    angular bounding box meets each tile, meets (Tr, Tc, N)."""
     v = prims.centre - origin
     dist = jnp.linalg.norm(v, axis=-1)
     radius = prims.radius + 1e-4
@@ -276,14 +277,28 @@ def _tile_candidates(prims: Primitives, origin, yaw, el, az, config: ScannerConf
     meets = (el_ok[:, None, :] & az_ok[None, :, :]) | inside[None, None]
     meets = meets & prims.valid[None, None]
     gap = jnp.maximum(dist - radius, 0.0)
-    n = prims.valid.shape[0]
-    k = min(config.candidates, n)
-    # The objects ranked once by distance (ties: lower index first, as top_k would), then each tile takes the
-    # first k + 1 that meet it: the ranks of a cumulative count instead of a top_k per tile, which XLA:CPU
-    # sorts whole (a fifth of the data step's time).
+    return gap, meets
+
+
+def _top_k_candidates(gap, meets, k: int):
+    """The tile's K nearest meeting objects by a top_k per tile: (idx, near) (Tr, Tc, K), and the near
+    distance (Tr, Tc) of the nearest one left out (inf when none is)."""
+    near = jnp.where(meets, gap, jnp.inf)
+    n = gap.shape[0]
+    if k < n:
+        neg, idx = jax.lax.top_k(-near, k + 1)
+        return idx[..., :k], -neg[..., :k], -neg[..., k]
+    order = jnp.argsort(near, axis=-1)
+    return order, jnp.take_along_axis(near, order, -1), jnp.full(near.shape[:2], jnp.inf)
+
+
+def _ranked_candidates(gap, meets, k: int):
+    """As `_top_k_candidates`, the same objects in the same order: the objects ranked once by distance
+    (ties: lower index first, as top_k), then per tile the first k + 1 that meet it by a cumulative
+    count. XLA:CPU sorts all N for a top_k (a fifth of the data step's time there)."""
+    n = gap.shape[0]
     order = jnp.argsort(gap, stable=True)
-    meets = meets[..., order]
-    seen = jnp.cumsum(meets, axis=-1, dtype=jnp.int32)                                # (Tr, Tc, N)
+    seen = jnp.cumsum(meets[..., order], axis=-1, dtype=jnp.int32)                    # (Tr, Tc, N)
     slot = jnp.sum(seen[..., None] <= jnp.arange(k + 1), axis=-2)                     # (Tr, Tc, k + 1)
     found = slot < n
     slot = jnp.minimum(slot, n - 1)
@@ -308,17 +323,76 @@ def _levels(k: int, n_tiles: int) -> list[tuple[int, int]]:
     return out
 
 
-def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfig()) -> tuple[jax.Array, ScanInfo]:
+def _every_slot_hits(prims: Primitives, origin, d, idx, near, cert):
+    """The nearest hit (Tr, Tc, t, t) among all K candidates of every tile, and the tiles' certifying
+    distance (Tr, Tc). d (Tr, Tc, t, t, 1, 3) ray directions; idx, near (Tr, Tc, K); cert (Tr, Tc)."""
+    take = lambda a: a[idx][:, :, None, None]                                       # (Tr, Tc, 1, 1, K, ...)
+    o_loc, d_loc = _local(take(prims.rot), take(prims.centre), origin, d)
+    t_obj = convex_hit(o_loc, d_loc, take(prims.half), take(prims.quad), take(prims.r2))
+    return jnp.where(jnp.isfinite(near)[:, :, None, None], t_obj, jnp.inf).min(axis=-1), cert
+
+
+def _levelled_hits(prims: Primitives, origin, d, idx, near, cert):
+    """As `_every_slot_hits` (the same layout), the candidates tested in `LEVELS`: every tile its first
+    few, the tiles with most candidates the rest (half the tiles of a paper scan meet no object and a
+    quarter one, yet all K slots were tested everywhere). A tile's rays are certified against the nearest
+    candidate it did not test, so a tile over a level's budget falls back like any other; within the
+    budgets the hits are those of testing all K, bit for bit."""
+    tr, tc, t = d.shape[:3]
+    n_tiles = tr * tc
+    d, idx, near, cert = (a.reshape((n_tiles,) + a.shape[2:]) for a in (d, idx, near, cert))
+    take = lambda a: a[idx].reshape(idx.shape[:1] + (1, 1) + idx.shape[1:] + a.shape[1:])   # (T, 1, 1, K, ...)
+    rot, half, quad, r2 = (take(a) for a in (prims.rot, prims.half, prims.quad, prims.r2))
+    o_loc = _local_origin(rot, take(prims.centre), origin)
+
+    def slots(lo: int, hi: int, tiles=None):
+        """(T or M, t, t): the nearest hit among candidate slots lo ... hi - 1 of every tile (or of `tiles`)."""
+        sel = (lambda a: a) if tiles is None else (lambda a: a[tiles])             # noqa: E731
+        cut = lambda a, axis: jax.lax.slice_in_dim(sel(a), lo, hi, axis=axis)      # noqa: E731
+        t_s = convex_hit(cut(o_loc, -2), _local_direction(cut(rot, -3), sel(d)), cut(half, -2), cut(quad, -2),
+                         cut(r2, -1))
+        return jnp.where(jnp.isfinite(cut(near, -1))[:, None, None], t_s, jnp.inf).min(axis=-1)
+
+    bounds = _levels(idx.shape[-1], n_tiles)
+    t_obj = slots(0, bounds[0][0])
+    tested = jnp.full(n_tiles, bounds[0][0])
+    if len(bounds) > 1:
+        _, most = jax.lax.top_k(jnp.sum(jnp.isfinite(near), axis=-1), bounds[1][1])
+        for (lo, _), (hi, m) in zip(bounds, bounds[1:]):
+            t_obj = t_obj.at[most[:m]].set(jnp.minimum(t_obj[most[:m]], slots(lo, hi, most[:m])))
+            tested = tested.at[most[:m]].set(hi)
+    left_out = jnp.concatenate([near, cert[:, None]], axis=1)                        # (T, K + 1)
+    cert = jnp.take_along_axis(left_out, tested[:, None], axis=1)[:, 0]
+    return t_obj.reshape(tr, tc, t, t), cert.reshape(tr, tc)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Casting:
+    """How `scan_raw` picks each tile's candidates and tests them; every casting gives the same ranges."""
+
+    candidates: Callable
+    hits: Callable
+
+
+CASTINGS = {"top-k": _Casting(_top_k_candidates, _every_slot_hits),
+            "ranked-levels": _Casting(_ranked_candidates, _levelled_hits)}
+# On a CPU the top-k casting's sorts and idle slots were a third of the data step; on an H200 (jax 0.11.2)
+# the paper's data step with ranked-levels did not compile in 200 s, with top-k in 5 s.
+PLATFORM_CASTING = {"cpu": "ranked-levels"}
+
+
+def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfig(),
+             casting: str | None = None) -> tuple[jax.Array, ScanInfo]:
     """Noise-free ranges (height, width) in metres of one full-resolution scan, and its diagnostics.
 
     Rays that hit nothing read `config.max_range`. Pure; jit- and vmap-able over scenes and poses.
+    casting: a key of CASTINGS (default: the platform's, PLATFORM_CASTING, else "top-k").
     """
     rows, cols, t = config.height, config.width, config.tile
     tr, tc = rows // t, cols // t
     origin = sensor_origin(pose, config)
     prims = primitives(scene)
     el, az = angles(rows, cols, config)
-    idx, cand_near, cert = _tile_candidates(prims, origin, pose[2], el, az, config)
 
     # Rays in tile layout (Tr, Tc, t, t, 1): row-tile, column-tile, row in tile, column in tile,
     # candidate axis. Built by broadcasting so XLA fuses them into the intersection kernel.
@@ -327,44 +401,20 @@ def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfi
     # Materialised (the barrier): fused into the intersection kernels, the directions' sines and cosines
     # were evaluated again for every (ray, candidate) in each of them (9% of `scan_raw` on a CPU).
     d_tiles = jax.lax.optimization_barrier(_grid_dirs(el_t, az_t))                # (Tr, Tc, t, t, 1, 3)
-    n_tiles = tr * tc
-    take = lambda a: a[idx].reshape((n_tiles, 1, 1) + idx.shape[2:] + a.shape[1:])  # (T, 1, 1, K, ...)
-    rot, half, quad, r2 = (take(a) for a in (prims.rot, prims.half, prims.quad, prims.r2))
-    o_loc = _local_origin(rot, take(prims.centre), origin)
-    near = cand_near.reshape(n_tiles, 1, 1, -1)
-    d_flat = d_tiles.reshape((n_tiles,) + d_tiles.shape[2:])                       # (T, t, t, 1, 3)
-
-    def slots(lo: int, hi: int, tiles=None):
-        """(T or M, t, t): the nearest hit among candidate slots lo ... hi - 1 of every tile (or of `tiles`)."""
-        sel = (lambda a: a) if tiles is None else (lambda a: a[tiles])
-        cut = lambda a, axis: jax.lax.slice_in_dim(sel(a), lo, hi, axis=axis)      # noqa: E731
-        t_s = convex_hit(cut(o_loc, -2), _local_direction(cut(rot, -3), sel(d_flat)), cut(half, -2),
-                         cut(quad, -2), cut(r2, -1))
-        return jnp.where(jnp.isfinite(cut(near, -1)), t_s, jnp.inf).min(axis=-1)
-
-    # Slots in levels: every tile tests its first few candidates, the tiles with most candidates the
-    # rest (half the tiles meet no object and a quarter one, yet all K slots were tested everywhere). A
-    # tile's rays are certified against the nearest candidate it did not test, so a tile over a level's
-    # budget falls back like any other; within the budgets the hits are those of testing all K.
-    bounds = _levels(idx.shape[-1], n_tiles)
-    t_obj = slots(0, bounds[0][0])
-    tested = jnp.full(n_tiles, bounds[0][0])
-    n_meet = jnp.sum(jnp.isfinite(cand_near), axis=-1).reshape(n_tiles)
-    if len(bounds) > 1:
-        _, most = jax.lax.top_k(n_meet, bounds[1][1])
-        for (lo, _), (hi, m) in zip(bounds, bounds[1:]):
-            t_obj = t_obj.at[most[:m]].set(jnp.minimum(t_obj[most[:m]], slots(lo, hi, most[:m])))
-            tested = tested.at[most[:m]].set(hi)
-    left_out = jnp.concatenate([cand_near.reshape(n_tiles, -1), cert.reshape(n_tiles, 1)], axis=1)
-    cert = jnp.take_along_axis(left_out, tested[:, None], axis=1)[:, :, None]      # (T, 1, 1)
-    t_env = environment_hit(origin, d_flat[..., 0, :], scene.room_size, scene.wall_height)
-    hit = jnp.minimum(t_env, t_obj)                                                 # (T, t, t)
-    uncertified = ~(hit <= cert)
+    casting = CASTINGS[PLATFORM_CASTING.get(jax.default_backend(), "top-k") if casting is None else casting]
+    idx, cand_near, cert = casting.candidates(*_tile_meets(prims, origin, pose[2], el, az, config),
+                                              min(config.candidates, prims.valid.shape[0]))
+    t_obj, cert = casting.hits(prims, origin, d_tiles, idx, cand_near, cert)
+    t_env = environment_hit(origin, d_tiles[..., 0, :], scene.room_size, scene.wall_height)
+    hit = jnp.minimum(t_env, t_obj)                                                 # (Tr, Tc, t, t)
+    uncertified = ~(hit <= cert[:, :, None, None])
 
     # Fallback, tile by tile: a top_k over tile flags and a gather/scatter of whole tiles stay cheap on
     # a GPU, where compacting single rays out of the image (a cumsum over every ray) cost 8x the scan.
+    n_tiles = tr * tc
     budget = min(-(-config.fallback_rays // (t * t)), n_tiles)
-    bad_rays = jnp.sum(uncertified, axis=(1, 2))
+    bad_rays = jnp.sum(uncertified, axis=(2, 3)).reshape(n_tiles)
+    hit = hit.reshape(n_tiles, t, t)
     n_unc = jnp.sum(bad_rays)
     if budget > 0:
         _, redo = jax.lax.top_k(bad_rays, budget)
