@@ -12,9 +12,8 @@ batches, and the grid and the ceiling run a second time, warm, on the same data 
 Writes the results folder and the JSON. `--runs 2`: the same command twice, each in a fresh process
 with a fresh results folder (under --out as first/ and second/, else temporary) and dataset cache but
 one compilation cache (default: a new temporary folder, so that the first run is cold); with --cache
-the datasets stay, as data0/ and data1/ in it; both runs'
-stage times and peak memory side by side in
-results/bench/<config name>-compile-cache-<platform>.json.
+the datasets stay, as data0/ and data1/ in it; both runs' stage times, peak memory and tables hash side
+by side in results/bench/<config name>-compile-cache-<platform>.json.
 """
 from __future__ import annotations
 

@@ -264,6 +264,10 @@ def test_castings_give_the_same_ranges_bit_for_bit(crowded):
     """The ranked candidates tested in levels are the top_k's candidates tested in every slot."""
     pose, scene = crowded
     assert sn._levels(FULL.candidates, 2025) == [(2, 2025), (4, 1013), (8, 507)]
+    prims, origin = sn.primitives(scene), sn.sensor_origin(pose, FULL)
+    el, az = sn.angles(FULL.height, FULL.width, FULL)
+    near = sn._top_k_candidates(*sn._tile_meets(prims, origin, pose[2], el, az, FULL), FULL.candidates)[1]
+    assert int(jnp.max(jnp.sum(jnp.isfinite(near), axis=-1))) > 4  # every level has tiles to test
     levelled, info = _scan("ranked-levels", scene, pose, FULL)
     every, info_every = _scan("top-k", scene, pose, FULL)
     np.testing.assert_array_equal(np.asarray(levelled), np.asarray(every))

@@ -376,8 +376,8 @@ class _Casting:
 
 CASTINGS = {"top-k": _Casting(_top_k_candidates, _every_slot_hits),
             "ranked-levels": _Casting(_ranked_candidates, _levelled_hits)}
-# On a CPU the top-k casting's sorts and idle slots were a third of the data step; on an H200 (jax 0.11.2)
-# the paper's data step with ranked-levels did not compile in 200 s, with top-k in 5 s.
+# On a CPU ranked-levels spends 12-17% less of the data step's CPU time; on an H200 (jax 0.11.2) the paper's
+# data step with it did not compile in 200 s, with top-k in 5 s (docs/design.md, "The scanner").
 PLATFORM_CASTING = {"cpu": "ranked-levels"}
 
 
