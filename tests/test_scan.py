@@ -272,7 +272,7 @@ def test_castings_give_the_same_ranges_bit_for_bit(crowded):
     every, info_every = _scan("top-k", scene, pose, FULL)
     np.testing.assert_array_equal(np.asarray(levelled), np.asarray(every))
     assert int(info.uncertified_rays) == int(info_every.uncertified_rays)
-    assert sn.PLATFORM_CASTING.get(jax.default_backend(), "top-k") in sn.CASTINGS
+    assert set(sn.PLATFORM_CASTING.values()) <= set(sn.CASTINGS)
 
 
 def test_tiles_over_a_level_budget_fall_back_exactly(monkeypatch, crowded):

@@ -307,7 +307,8 @@ def _ranked_candidates(gap, meets, k: int):
     return idx[..., :k], near[..., :k], near[..., k]  # slot k: the nearest left out (inf when none is)
 
 
-LEVELS = ((2, 1.0), (4, 0.5), (None, 0.25))  # (candidate slots tested up to, share of the tiles)
+# (candidate slots tested up to, share of the tiles); the last level's None is K.
+LEVELS = ((2, 1.0), (4, 0.5), (None, 0.25))
 
 
 def _levels(k: int, n_tiles: int) -> list[tuple[int, int]]:
@@ -318,8 +319,6 @@ def _levels(k: int, n_tiles: int) -> list[tuple[int, int]]:
         hi = k if hi is None else min(hi, k)
         if not out or hi > out[-1][0]:
             out.append((hi, n_tiles if not out else max(1, min(n_tiles, math.ceil(share * n_tiles)))))
-    if out[-1][0] < k:
-        out.append((k, out[-1][1]))
     return out
 
 
@@ -376,7 +375,7 @@ class _Casting:
 
 CASTINGS = {"top-k": _Casting(_top_k_candidates, _every_slot_hits),
             "ranked-levels": _Casting(_ranked_candidates, _levelled_hits)}
-# On a CPU ranked-levels spends 12-17% less of the data step's CPU time; on an H200 (jax 0.11.2) the paper's
+# On a CPU ranked-levels spends 7-15% less of the data step's CPU time; on an H200 (jax 0.11.2) the paper's
 # data step with it did not compile in 200 s, with top-k in 5 s (docs/design.md, "The scanner").
 PLATFORM_CASTING = {"cpu": "ranked-levels"}
 
