@@ -115,13 +115,15 @@ def directions(rows: int, cols: int, config: ScannerConfig) -> jax.Array:
 def grid_world_directions(pose: jax.Array, rows: int, cols: int, config: ScannerConfig) -> jax.Array:
     """(rows, cols, 3) unit world directions of the scanner's ray grid at a robot pose (x, y, yaw)."""
     el, az = angles(rows, cols, config)
-    return _grid_dirs(el[:, None], az[None, :] + pose[2])
+    return jnp.moveaxis(_grid_dirs(el[:, None], az[None, :] + pose[2]), 0, -1)
 
 
 def _grid_dirs(el, az_world):
-    """Unit world directions (..., 3) from broadcastable elevations and world azimuths (rad)."""
+    """Unit world directions (3, ...), components first, from broadcastable elevations and world azimuths
+    (rad). Components first because XLA:CPU does not vectorise loops over a minor axis of 3: the floor and
+    walls took 10x longer on (..., 3) directions, the same arithmetic."""
     ce = jnp.cos(el)
-    return jnp.stack(jnp.broadcast_arrays(ce * jnp.cos(az_world), ce * jnp.sin(az_world), jnp.sin(el)), -1)
+    return jnp.stack(jnp.broadcast_arrays(ce * jnp.cos(az_world), ce * jnp.sin(az_world), jnp.sin(el)), 0)
 
 
 def sensor_origin(pose: jax.Array, config: ScannerConfig) -> jax.Array:
@@ -204,29 +206,43 @@ def convex_hit(o: jax.Array, d: jax.Array, half: jax.Array, quad: jax.Array, r2:
     return jnp.where(hit, jnp.maximum(t_in, 0.0), jnp.inf)
 
 
-def _local(prims_rot, prims_centre, origin, d):
-    """Ray origin and direction in each object's frame. rot (..., 3, 3), d (..., 3) -> (..., 3)."""
-    return _local_origin(prims_rot, prims_centre, origin), _local_direction(prims_rot, d)
-
-
 def _local_origin(prims_rot, prims_centre, origin):
+    """Ray origin in each object's frame: rot (..., 3, 3), centre (..., 3), origin (3,) -> (..., 3)."""
     o = origin - prims_centre
     return jnp.sum(prims_rot * o[..., :, None], axis=-2)
 
 
+def _local_origin_xla(prims_rot, prims_centre, origin):
+    """`_local_origin` bit for bit on XLA:CPU (jax 0.10.2) without its reduction, which XLA hands to
+    YNNPACK (a fifteenth of a scan for 48,600 sums of 3): YNNPACK's chain fma(r2, o2, fma(r1, o1, r0 o0))
+    is what XLA makes of this order of the terms (tests/test_scan.py checks it)."""
+    o = origin - prims_centre
+    term = lambda j: prims_rot[..., j, :] * o[..., j, None]   # noqa: E731
+    return (term(0) + term(2)) + term(1)
+
+
 def _local_direction(prims_rot, d):
-    return jnp.stack([prims_rot[..., 0, i] * d[..., 0] + prims_rot[..., 1, i] * d[..., 1]
-                      + prims_rot[..., 2, i] * d[..., 2] for i in range(3)], -1)
+    """rot (..., 3, 3), d (3, ...) world directions, components first -> (..., 3) in each object's frame."""
+    return jnp.stack([prims_rot[..., 0, i] * d[0] + prims_rot[..., 1, i] * d[1]
+                      + prims_rot[..., 2, i] * d[2] for i in range(3)], -1)
 
 
 def environment_hit(origin: jax.Array, d: jax.Array, room_size: jax.Array, wall_height: jax.Array) -> jax.Array:
     """Distance (...) from `origin` (3,) along directions d (..., 3) to the floor or a wall; inf over the walls."""
-    t_floor = jnp.where(d[..., 2] < 0, -origin[2] / jnp.minimum(d[..., 2], -1e-12), jnp.inf)
+    return _environment_hit(origin, jnp.moveaxis(d, -1, 0), room_size, wall_height)
+
+
+def _environment_hit(origin, d, room_size, wall_height):
+    """`environment_hit` of directions d (3, ...), components first."""
+    t_floor = jnp.where(d[2] < 0, -origin[2] / jnp.minimum(d[2], -1e-12), jnp.inf)
     half = 0.5 * room_size
-    dxy = d[..., :2]
-    dxy = jnp.where(jnp.abs(dxy) < 1e-12, 1e-12, dxy)
-    t_walls = jnp.min((jnp.sign(dxy) * half - origin[:2]) / dxy, axis=-1)
-    z_at_wall = origin[2] + t_walls * d[..., 2]
+
+    def wall(k):
+        dk = jnp.where(jnp.abs(d[k]) < 1e-12, 1e-12, d[k])
+        return (jnp.sign(dk) * half - origin[k]) / dk
+
+    t_walls = jnp.minimum(wall(0), wall(1))
+    z_at_wall = origin[2] + t_walls * d[2]
     t_wall = jnp.where((z_at_wall <= wall_height) & (t_walls >= 0), t_walls, jnp.inf)
     return jnp.minimum(t_floor, t_wall)
 
@@ -234,7 +250,13 @@ def environment_hit(origin: jax.Array, d: jax.Array, room_size: jax.Array, wall_
 def cast_dense(prims: Primitives, origin: jax.Array, d: jax.Array) -> jax.Array:
     """Distance (R,) from `origin` (3,) along R directions d (R, 3) to the nearest valid object, testing
     every object (no culling); inf when none is hit."""
-    o_loc, d_loc = _local(prims.rot[None], prims.centre[None], origin, d[:, None, :])
+    return _cast_dense(prims, origin, jnp.moveaxis(d, -1, 0))
+
+
+def _cast_dense(prims: Primitives, origin, d):
+    """`cast_dense` of directions d (3, R), components first."""
+    o_loc = _local_origin(prims.rot[None], prims.centre[None], origin)
+    d_loc = _local_direction(prims.rot[None], d[:, :, None])
     t = convex_hit(o_loc, d_loc, prims.half[None], prims.quad[None], prims.r2[None])
     return jnp.min(jnp.where(prims.valid[None], t, jnp.inf), axis=-1)
 
@@ -324,9 +346,10 @@ def _levels(k: int, n_tiles: int) -> list[tuple[int, int]]:
 
 def _every_slot_hits(prims: Primitives, origin, d, idx, near, cert):
     """The nearest hit (Tr, Tc, t, t) among all K candidates of every tile, and the tiles' certifying
-    distance (Tr, Tc). d (Tr, Tc, t, t, 1, 3) ray directions; idx, near (Tr, Tc, K); cert (Tr, Tc)."""
+    distance (Tr, Tc). d (3, Tr, Tc, t, t, 1) ray directions; idx, near (Tr, Tc, K); cert (Tr, Tc)."""
     take = lambda a: a[idx][:, :, None, None]                                       # (Tr, Tc, 1, 1, K, ...)
-    o_loc, d_loc = _local(take(prims.rot), take(prims.centre), origin, d)
+    rot = take(prims.rot)
+    o_loc, d_loc = _local_origin(rot, take(prims.centre), origin), _local_direction(rot, d)
     t_obj = convex_hit(o_loc, d_loc, take(prims.half), take(prims.quad), take(prims.r2))
     return jnp.where(jnp.isfinite(near)[:, :, None, None], t_obj, jnp.inf).min(axis=-1), cert
 
@@ -337,20 +360,23 @@ def _levelled_hits(prims: Primitives, origin, d, idx, near, cert):
     quarter one, yet all K slots were tested everywhere). A tile's rays are certified against the nearest
     candidate it did not test, so a tile over a level's budget falls back like any other; within the
     budgets the hits are those of testing all K, bit for bit."""
-    tr, tc, t = d.shape[:3]
+    tr, tc, t = d.shape[1:4]
     n_tiles = tr * tc
-    d, idx, near, cert = (a.reshape((n_tiles,) + a.shape[2:]) for a in (d, idx, near, cert))
-    take = lambda a: a[idx].reshape(idx.shape[:1] + (1, 1) + idx.shape[1:] + a.shape[1:])   # (T, 1, 1, K, ...)
+    idx, near, cert = (a.reshape((n_tiles,) + a.shape[2:]) for a in (idx, near, cert))
+    # (3, T, 1, t, t): the candidate axis ahead of the rays', so that the intersection's loops run
+    # along a tile's row of rays (XLA:CPU vectorises the minor axis; K slots there ran 3x slower)
+    d = d.reshape((3, n_tiles, 1, t, t))
+    take = lambda a: a[idx].reshape(idx.shape + (1, 1) + a.shape[1:])               # (T, K, 1, 1, ...)
     rot, half, quad, r2 = (take(a) for a in (prims.rot, prims.half, prims.quad, prims.r2))
-    o_loc = _local_origin(rot, take(prims.centre), origin)
+    o_loc = _local_origin_xla(rot, take(prims.centre), origin)
 
     def slots(lo: int, hi: int, tiles=None):
         """(T or M, t, t): the nearest hit among candidate slots lo ... hi - 1 of every tile (or of `tiles`)."""
         sel = (lambda a: a) if tiles is None else (lambda a: a[tiles])             # noqa: E731
-        cut = lambda a, axis: jax.lax.slice_in_dim(sel(a), lo, hi, axis=axis)      # noqa: E731
-        t_s = convex_hit(cut(o_loc, -2), _local_direction(cut(rot, -3), sel(d)), cut(half, -2), cut(quad, -2),
-                         cut(r2, -1))
-        return jnp.where(jnp.isfinite(cut(near, -1))[:, None, None], t_s, jnp.inf).min(axis=-1)
+        cut = lambda a: jax.lax.slice_in_dim(sel(a), lo, hi, axis=1)                # noqa: E731
+        d_s = d if tiles is None else d[:, tiles]
+        t_s = convex_hit(cut(o_loc), _local_direction(cut(rot), d_s), cut(half), cut(quad), cut(r2))
+        return jnp.where(jnp.isfinite(cut(near))[:, :, None, None], t_s, jnp.inf).min(axis=1)
 
     bounds = _levels(idx.shape[-1], n_tiles)
     t_obj = slots(0, bounds[0][0])
@@ -380,6 +406,18 @@ CASTINGS = {"top-k": _Casting(_top_k_candidates, _every_slot_hits),
 PLATFORM_CASTING = {"cpu": "ranked-levels"}
 
 
+def _tile_directions(pose: jax.Array, config: ScannerConfig = ScannerConfig()) -> jax.Array:
+    """(3, Tr, Tc, t, t, 1) world directions of the scan's rays in tile layout: component, row-tile,
+    column-tile, row in tile, column in tile, candidate axis."""
+    rows, cols, t = config.height, config.width, config.tile
+    el, az = angles(rows, cols, config)
+    el_t = el.reshape(rows // t, 1, t, 1, 1)
+    az_t = az.reshape(1, cols // t, 1, t, 1) + pose[2]
+    # Materialised (the barrier): fused into the intersection kernels, the directions' sines and cosines
+    # were evaluated again for every (ray, candidate) in each of them (9% of `scan_raw` on a CPU).
+    return jax.lax.optimization_barrier(_grid_dirs(el_t, az_t))
+
+
 def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfig(),
              casting: str | None = None) -> tuple[jax.Array, ScanInfo]:
     """Noise-free ranges (height, width) in metres of one full-resolution scan, and its diagnostics.
@@ -392,19 +430,12 @@ def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfi
     origin = sensor_origin(pose, config)
     prims = primitives(scene)
     el, az = angles(rows, cols, config)
-
-    # Rays in tile layout (Tr, Tc, t, t, 1): row-tile, column-tile, row in tile, column in tile,
-    # candidate axis. Built by broadcasting so XLA fuses them into the intersection kernel.
-    el_t = el.reshape(tr, 1, t, 1, 1)
-    az_t = az.reshape(1, tc, 1, t, 1) + pose[2]
-    # Materialised (the barrier): fused into the intersection kernels, the directions' sines and cosines
-    # were evaluated again for every (ray, candidate) in each of them (9% of `scan_raw` on a CPU).
-    d_tiles = jax.lax.optimization_barrier(_grid_dirs(el_t, az_t))                # (Tr, Tc, t, t, 1, 3)
+    d_tiles = _tile_directions(pose, config)
     casting = CASTINGS[PLATFORM_CASTING.get(jax.default_backend(), "top-k") if casting is None else casting]
     idx, cand_near, cert = casting.candidates(*_tile_meets(prims, origin, pose[2], el, az, config),
                                               min(config.candidates, prims.valid.shape[0]))
     t_obj, cert = casting.hits(prims, origin, d_tiles, idx, cand_near, cert)
-    t_env = environment_hit(origin, d_tiles[..., 0, :], scene.room_size, scene.wall_height)
+    t_env = _environment_hit(origin, d_tiles[..., 0], scene.room_size, scene.wall_height)
     hit = jnp.minimum(t_env, t_obj)                                                 # (Tr, Tc, t, t)
     uncertified = ~(hit <= cert[:, :, None, None])
 
@@ -420,9 +451,9 @@ def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfi
         rows_of, cols_of = jnp.divmod(redo, tc)
         el_r = el.reshape(tr, t)[rows_of][:, :, None]                               # (B, t, 1)
         az_r = az.reshape(tc, t)[cols_of][:, None, :] + pose[2]                     # (B, 1, t)
-        d_redo = jax.lax.optimization_barrier(_grid_dirs(el_r, az_r).reshape(-1, 3))  # as d_tiles
-        exact = jnp.minimum(environment_hit(origin, d_redo, scene.room_size, scene.wall_height),
-                            cast_dense(prims, origin, d_redo)).reshape(budget, t, t)
+        d_redo = jax.lax.optimization_barrier(_grid_dirs(el_r, az_r).reshape(3, -1))  # as d_tiles
+        exact = jnp.minimum(_environment_hit(origin, d_redo, scene.room_size, scene.wall_height),
+                            _cast_dense(prims, origin, d_redo)).reshape(budget, t, t)
         hit = hit.at[redo].set(jnp.where((bad_rays[redo] > 0)[:, None, None], exact, hit[redo]))
         n_left = n_unc - jnp.sum(bad_rays[redo])
     else:
