@@ -213,9 +213,10 @@ def _local_origin(prims_rot, prims_centre, origin):
 
 
 def _local_origin_xla(prims_rot, prims_centre, origin):
-    """`_local_origin` bit for bit on XLA:CPU (jax 0.10.2) without its reduction, which XLA hands to
-    YNNPACK (a fifteenth of a scan for 48,600 sums of 3): YNNPACK's chain fma(r2, o2, fma(r1, o1, r0 o0))
-    is what XLA makes of this order of the terms (tests/test_scan.py checks it)."""
+    """`_local_origin` without its reduction, which XLA:CPU hands to YNNPACK (a fifteenth of a scan for
+    48,600 sums of 3). In `_levelled_hits`' fusion XLA (jax 0.10.2) contracts this order of the terms
+    into YNNPACK's chain fma(r2, o2, fma(r1, o1, r0 o0)), so the ranges stay bit for bit those of the
+    top-k casting (tests/test_scan.py checks the scans); elsewhere its rounding may differ by an ulp."""
     o = origin - prims_centre
     term = lambda j: prims_rot[..., j, :] * o[..., j, None]   # noqa: E731
     return (term(0) + term(2)) + term(1)
