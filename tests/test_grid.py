@@ -79,8 +79,9 @@ def test_a_key_that_is_not_one_is_refused_in_one_line(data):
 
 
 def test_finishing_in_groups_steps_each_run_as_all_together(data, result, monkeypatch):
-    """A CPU finishes a checkpoint's models one gathered run at a time (`xla.side_by_side`); every
-    run stepping side by side, as an accelerator does, must give the same arrays, bit for bit."""
+    """A CPU runs each cell's runs in a stream of their own and finishes a checkpoint's models one
+    gathered run at a time (`xla.side_by_side`); every run stepping side by side in one stream, as an
+    accelerator does, must give the same arrays, bit for bit."""
     from curiojax.infra import xla
     assert xla.side_by_side(len(SETTINGS)) < len(SETTINGS)
     monkeypatch.setitem(xla.SIDE_BY_SIDE, jax.default_backend(), 10**6)

@@ -5,8 +5,8 @@ random permutation of the candidate pool) and every distinct n_bootstrap, the fi
 candidates of the ordering are the bootstrap set, and a chunk of orderings goes through four stages,
 each a function of its own (timed one by one by bench/grid_stages.py): `select` (ReliefF's top m of
 every bootstrap set, `select_features`, and their scaling, `scale_stats`, `pool_stats`) -> `start`
-(the bootstrap models, `learner.bootstrap`) -> `run_streams` (each cell with that n_bootstrap, in one
-`stream`) -> `score`. The models kept at `GridConfig.score_at` (every `curve_every` interactions and the
+(the bootstrap models, `learner.bootstrap`) -> `run_streams` (the online runs of every cell, `stream`)
+-> `score`. The models kept at `GridConfig.score_at` (every `curve_every` interactions and the
 `checkpoints`) are scored on the test set at the end, in one product per (ordering, action,
 n_bootstrap) for all its cells. The batch ceiling
 (`curiojax.experiment.ceiling.batch_ceiling`) runs the same stages once, on the whole pool.
@@ -15,7 +15,7 @@ Cells equal in (rule, n_bootstrap, tau) are run once (`distinct_cells`). Every r
 it lies (`learner.Pool`: the (n, d) features and the orderings' permutations), so nothing of size n is
 kept per run beyond LASVM's flags, and nothing n x n at all: `bytes_per_ordering` is independent of n
 but for those flags. The runs of a chunk of orderings (orderings x actions x distinct cells) go side by
-side through one `stream`.
+side through one `stream` on an accelerator, a cell's runs at a time on a CPU (`run_streams`).
 
 Memory: per ordering and (action, cell), L = max(n_bootstrap, last checkpoint) slots of m features and
 an L x L kernel (`learner`); `orderings_per_chunk` orderings are run at a time (default: as many as fit
@@ -209,8 +209,13 @@ def _flat(x):
 
 
 def run_streams(cfg: GridConfig, sel: Selected, st: Started) -> StreamResult:
-    """Stage 3: every distinct cell's run of every (ordering, action), each from its bootstrap set's model,
-    side by side in one `stream` (runs R = O x A x distinct cells)."""
+    """Stage 3: every distinct cell's run of every (ordering, action), each from its bootstrap set's model
+    (runs R = O x A x distinct cells, in that order). An accelerator runs them all side by side in one
+    `stream`; a CPU runs each cell's O x A runs in a stream of their own (`xla.side_by_side`), one cell
+    after another (a `lax.map` over the cells of each rule): a batched labelling reads every run's slots,
+    and side by side the runs that finish early (tau = inf reaches its last checkpoint in a few hundred
+    candidates, a small tau reads the whole pool) are read at every labelling until the slowest ends.
+    A run's steps do not depend on the runs beside it, so the results are the same bit for bit."""
     n_ord, n_u, n_actions = sel.top.shape[:3]
     first, _ = distinct_cells(cfg.cells)
     runs = [cfg.cells[i] for i in first]
@@ -219,14 +224,39 @@ def run_streams(cfg: GridConfig, sel: Selected, st: Started) -> StreamResult:
 
     def per_run(x):
         x = x.reshape((n_ord, n_u, n_actions) + x.shape[1:])[:, u_of]             # (O, runs, A, ...)
-        return jnp.swapaxes(x, 1, 2).reshape((-1,) + x.shape[3:])
-    boot, run_lanes = jax.tree.map(per_run, st.boot), jax.tree.map(lambda x: per_run(_flat(x)), st.lanes)
-    each = lambda v: jnp.broadcast_to(v, (n_ord, n_actions) + v.shape[-1:]).reshape(-1)   # noqa: E731
-    rule = tuple(np.broadcast_to([learner.RULES[s.rule] for s in runs], (n_ord, n_actions, n_runs)).ravel().tolist())
-    tau = each(jnp.asarray([s.tau for s in runs], jnp.float32))
+        return jnp.swapaxes(x, 1, 2)                                              # (O, A, runs, ...)
+    boot, lanes = jax.tree.map(per_run, st.boot), jax.tree.map(lambda x: per_run(_flat(x)), st.lanes)
+    codes = [learner.RULES[s.rule] for s in runs]
+    tau = jnp.broadcast_to(jnp.asarray([s.tau for s in runs], jnp.float32), (n_ord, n_actions, n_runs))
     stream_keys = jax.vmap(lambda k: jax.random.split(k, len(cfg.cells))[jnp.asarray(first)])(sel.k_stream)
-    stream_keys = jnp.broadcast_to(stream_keys[:, None], (n_ord, n_actions, n_runs)).reshape(-1)   # (O, A, runs)
-    return stream(st.pool, run_lanes, boot, rule, tau, stream_keys, cfg.score_at, cfg.svm)
+    stream_keys = jnp.broadcast_to(stream_keys[:, None], (n_ord, n_actions, n_runs))   # (O, A, runs)
+    args = (lanes, boot, tau, stream_keys)
+
+    def streams(cells: list[int]) -> StreamResult:
+        """The runs of `cells` (of one rule when more than one stream runs), a stream of O x A x
+        side_by_side of them at a time; fields (O, A, len(cells), ...)."""
+        per = xla.side_by_side(len(cells)) if len(set(codes[c] for c in cells)) == 1 else len(cells)
+        order = np.asarray(cells + cells[-1:] * (-len(cells) % per)).reshape(-1, per)   # (G, per), padded
+        rule = tuple(np.broadcast_to([codes[c] for c in order[0]], (n_ord, n_actions, per)).ravel().tolist())
+
+        def one(idx):
+            flat = lambda x: x[:, :, idx].reshape((-1,) + x.shape[3:])             # noqa: E731
+            ln, bt, ta, ks = jax.tree.map(flat, args)
+            res = stream(st.pool, ln, bt, rule, ta, ks, cfg.score_at, cfg.svm)
+            return jax.tree.map(lambda x: x.reshape((n_ord, n_actions, per) + x.shape[1:]), res)
+
+        out = one(order[0]) if len(order) == 1 else jax.lax.map(one, jnp.asarray(order))
+        if len(order) > 1:   # (G, O, A, per, ...) -> (O, A, G * per, ...)
+            out = jax.tree.map(lambda x: jnp.moveaxis(x, 0, 2).reshape(x.shape[1:3] + (-1,) + x.shape[4:]), out)
+        return jax.tree.map(lambda x: x[:, :, :len(cells)], out)
+
+    if xla.side_by_side(n_runs) >= n_runs:
+        groups = [list(range(n_runs))]
+    else:
+        groups = [[c for c in range(n_runs) if codes[c] == code] for code in sorted(set(codes))]
+    parts = [streams(g) for g in groups]
+    back = np.argsort(np.concatenate(groups))
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=2)[:, :, back].reshape((-1,) + xs[0].shape[3:]), *parts)
 
 
 def score(data: LearnData, XT_test: jax.Array, cfg: GridConfig, sel: Selected, res: StreamResult) -> GridResult:
