@@ -402,8 +402,9 @@ class _Casting:
 
 CASTINGS = {"top-k": _Casting(_top_k_candidates, _every_slot_hits),
             "ranked-levels": _Casting(_ranked_candidates, _levelled_hits)}
-# On a CPU ranked-levels spends 7-15% less of the data step's CPU time; on an H200 (jax 0.11.2) the paper's
-# data step with it did not compile in 200 s, with top-k in 5 s (docs/design.md, "The scanner").
+# On a CPU ranked-levels, in its layout, takes about a third less of the scan's CPU time than top-k; on an
+# H200 (jax 0.11.2) the paper's data step with it did not compile in 200 s, with top-k in 5 s (docs/design.md,
+# "The scanner").
 PLATFORM_CASTING = {"cpu": "ranked-levels"}
 
 
