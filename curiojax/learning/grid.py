@@ -232,11 +232,10 @@ def run_streams(cfg: GridConfig, sel: Selected, st: Started) -> StreamResult:
     stream_keys = jnp.broadcast_to(stream_keys[:, None], (n_ord, n_actions, n_runs))   # (O, A, runs)
     args = (lanes, boot, tau, stream_keys)
 
-    def streams(cells: list[int]) -> StreamResult:
-        """The runs of `cells` (of one rule when more than one stream runs), a stream of O x A x
-        side_by_side of them at a time; fields (O, A, len(cells), ...)."""
-        per = xla.side_by_side(len(cells)) if len(set(codes[c] for c in cells)) == 1 else len(cells)
-        order = np.asarray(cells + cells[-1:] * (-len(cells) % per)).reshape(-1, per)   # (G, per), padded
+    def streams(cells: list[int], per: int) -> StreamResult:
+        """The runs of `cells` (one rule when per < len(cells)), a stream of O x A x per of them at a
+        time (padded with the last cell); fields (O, A, len(cells), ...)."""
+        order = np.asarray(cells + cells[-1:] * (-len(cells) % per)).reshape(-1, per)   # (G, per)
         rule = tuple(np.broadcast_to([codes[c] for c in order[0]], (n_ord, n_actions, per)).ravel().tolist())
 
         def one(idx):
@@ -245,16 +244,20 @@ def run_streams(cfg: GridConfig, sel: Selected, st: Started) -> StreamResult:
             res = stream(st.pool, ln, bt, rule, ta, ks, cfg.score_at, cfg.svm)
             return jax.tree.map(lambda x: x.reshape((n_ord, n_actions, per) + x.shape[1:]), res)
 
-        out = one(order[0]) if len(order) == 1 else jax.lax.map(one, jnp.asarray(order))
-        if len(order) > 1:   # (G, O, A, per, ...) -> (O, A, G * per, ...)
-            out = jax.tree.map(lambda x: jnp.moveaxis(x, 0, 2).reshape(x.shape[1:3] + (-1,) + x.shape[4:]), out)
+        if len(order) == 1:
+            out = one(order[0])
+        else:   # (G, O, A, per, ...) -> (O, A, G * per, ...)
+            out = jax.tree.map(lambda x: jnp.moveaxis(x, 0, 2).reshape(x.shape[1:3] + (-1,) + x.shape[4:]),
+                               jax.lax.map(one, jnp.asarray(order)))
         return jax.tree.map(lambda x: x[:, :, :len(cells)], out)
 
-    if xla.side_by_side(n_runs) >= n_runs:
+    if xla.side_by_side(n_runs) >= n_runs:   # an accelerator: every run in one stream
         groups = [list(range(n_runs))]
-    else:
+        pers = [n_runs]
+    else:                                    # a CPU: the cells of each rule, side_by_side at a time
         groups = [[c for c in range(n_runs) if codes[c] == code] for code in sorted(set(codes))]
-    parts = [streams(g) for g in groups]
+        pers = [xla.side_by_side(len(g)) for g in groups]
+    parts = [streams(g, per) for g, per in zip(groups, pers)]
     back = np.argsort(np.concatenate(groups))
     return jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=2)[:, :, back].reshape((-1,) + xs[0].shape[3:]), *parts)
 

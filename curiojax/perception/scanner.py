@@ -356,9 +356,9 @@ def _every_slot_hits(prims: Primitives, origin, d, idx, near, cert):
 
 
 def _levelled_hits(prims: Primitives, origin, d, idx, near, cert):
-    """As `_every_slot_hits` (the same layout), the candidates tested in `LEVELS`: every tile its first
-    few, the tiles with most candidates the rest (half the tiles of a paper scan meet no object and a
-    quarter one, yet all K slots were tested everywhere). A tile's rays are certified against the nearest
+    """As `_every_slot_hits` (the same arguments and results), the candidates tested in `LEVELS`: every
+    tile its first few, the tiles with most candidates the rest (half the tiles of a paper scan meet no
+    object and a quarter one, yet all K slots were tested everywhere). A tile's rays are certified against the nearest
     candidate it did not test, so a tile over a level's budget falls back like any other; within the
     budgets the hits are those of testing all K, bit for bit."""
     tr, tc, t = d.shape[1:4]
@@ -408,18 +408,6 @@ CASTINGS = {"top-k": _Casting(_top_k_candidates, _every_slot_hits),
 PLATFORM_CASTING = {"cpu": "ranked-levels"}
 
 
-def _tile_directions(pose: jax.Array, config: ScannerConfig = ScannerConfig()) -> jax.Array:
-    """(3, Tr, Tc, t, t, 1) world directions of the scan's rays in tile layout: component, row-tile,
-    column-tile, row in tile, column in tile, candidate axis."""
-    rows, cols, t = config.height, config.width, config.tile
-    el, az = angles(rows, cols, config)
-    el_t = el.reshape(rows // t, 1, t, 1, 1)
-    az_t = az.reshape(1, cols // t, 1, t, 1) + pose[2]
-    # Materialised (the barrier): fused into the intersection kernels, the directions' sines and cosines
-    # were evaluated again for every (ray, candidate) in each of them (9% of `scan_raw` on a CPU).
-    return jax.lax.optimization_barrier(_grid_dirs(el_t, az_t))
-
-
 def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfig(),
              casting: str | None = None) -> tuple[jax.Array, ScanInfo]:
     """Noise-free ranges (height, width) in metres of one full-resolution scan, and its diagnostics.
@@ -432,7 +420,10 @@ def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfi
     origin = sensor_origin(pose, config)
     prims = primitives(scene)
     el, az = angles(rows, cols, config)
-    d_tiles = _tile_directions(pose, config)
+    # Rays in tile layout (3, Tr, Tc, t, t, 1): component, row-tile, column-tile, row in tile, column in
+    # tile, candidate axis. Materialised (the barrier): fused into the intersection kernels, the
+    # directions' sines and cosines were evaluated again for every (ray, candidate) in each of them.
+    d_tiles = jax.lax.optimization_barrier(_grid_dirs(el.reshape(tr, 1, t, 1, 1), az.reshape(1, tc, 1, t, 1) + pose[2]))
     casting = CASTINGS[PLATFORM_CASTING.get(jax.default_backend(), "top-k") if casting is None else casting]
     idx, cand_near, cert = casting.candidates(*_tile_meets(prims, origin, pose[2], el, az, config),
                                               min(config.candidates, prims.valid.shape[0]))
