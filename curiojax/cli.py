@@ -91,7 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tag", default=None, help="suffix of the JSON file name (default: cpu or gpu; scale: "
                                                "<platform>-<N>dev; online: the dataset's stem, then -<platform>)")
     p.add_argument("--batches", type=int, nargs="+", default=None,
-                   help="physics: the batch sizes to time (default 256 4096 16384 on a GPU, 64 on a CPU)")
+                   help="physics: the batch sizes to time (default 256 4096 16384 on a GPU, 64 on a CPU); with "
+                        "--engine c: the episodes of each world (default 560, --quick 28)")
     p.add_argument("--engine", "--impl", dest="engine", nargs="+", type=_engine, choices=("mjx", "warp", "c"),
                    default=None, help="physics: the MJX engines timed side by side on the same episodes "
                                       "(default mjx; warp needs warp-lang; --impl and 'jax' are older spellings); "
@@ -111,7 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cold-only", action="store_true", help="learn --pool: one run each (compile included), no warm run")
     p.add_argument("--baseline", default=None,
                    help="learn --pool: the git revision whose solver runs beside today's, or a folder holding "
-                        "its curiojax/ (default: the last with the n x n Gram; none: skip it)")
+                        "its curiojax/ (default: the last with the n x n Gram; none: skip it); physics --engine c: "
+                        "the revision (or folder) whose rollout engine runs beside today's (default: none)")
     p.add_argument("--dataset", metavar="FILE.npz",
                    help="online: the data, as `curiojax sweep --dataset` reads it (or --public)")
     p.add_argument("--public", metavar="NAME", help="online: scikit-learn's bundled breast_cancer or digits (digit >= "

@@ -53,3 +53,18 @@ def test_bench_learn_pool_measures_each_size_in_its_own_process(tmp_path):
     assert old["run"] and abs(old["mean_accuracy_at_400"] - small["mean_accuracy_at_400"]) < 0.02
     big = rows["baseline 3aafa25", 6000]
     assert not big["run"] and big["estimate_gb"] > 0.3 and "max-gb" in big["reason"]
+
+
+def test_rollout_engine_beside_its_baseline_gives_the_same_outcomes():
+    """`bench physics --engine c --baseline REV`: today's rollout engine and the one before the
+    per-thread reductions (f1da594), each in its own process on the same episodes: bitwise the same
+    outcomes (a clone without that history compares today's tree with itself, across processes)."""
+    import numpy as np
+    from curiojax.benchmarks import c_engine
+    root = Path(__file__).resolve().parents[1]
+    has = subprocess.run(["git", "-C", str(root), "cat-file", "-e", "f1da594^{commit}"]).returncode == 0
+    eps = c_engine.world_episodes(c_engine.worlds()["paper"], 21, seed=5)
+    row = c_engine.beside_baseline("paper", eps, "f1da594" if has else str(root), threads=2, rounds=1)
+    assert row["run"] and row["identical_outcomes"], row
+    assert len(row["today_s"]) == len(row["baseline_s"]) == 2 and min(row["today_s"]) > 0
+    assert row["baseline_module"] != row["today_module"] if has else np.isfinite(row["speedup_min_over_min"])

@@ -76,7 +76,7 @@ def mjx_outcomes(request):
     cfg = ph.rollout_config(CFG) if request.param == "c" else dataclasses.replace(CFG, engine=request.param)
     n = len(CASES) + 3
     if request.param == "c":
-        engine = ph.RolloutEngine(CFG, chunk=8)   # several rollouts, the last one short
+        engine = ph.RolloutEngine(CFG)
         simulate = lambda eps: engine.outcomes(jax.tree.map(np.asarray, eps))   # noqa: E731
     else:
         simulate = jax.jit(jax.vmap(ph.make_simulator(cfg, worlds=n if request.param == "warp" else None)))
@@ -209,11 +209,15 @@ def test_c_engine_trace_follows_the_robot():
     assert not out.contact[0] and np.abs(trace.object_xy[0, -1] - trace.object_xy[0, 0]).max() < 1e-3
 
 
-def test_rollout_engine_is_deterministic_over_threads_and_chunks():
-    """The same episodes give bitwise the same outcomes on one thread or several, in any chunking: each
-    episode starts from its own full state with a zero warmstart, whichever thread runs it."""
+def test_rollout_engine_is_deterministic_over_threads_and_calls():
+    """The same episodes give bitwise the same outcomes on one thread or several, in one call or split
+    over several in another order: each episode starts from its own full state with a zero warmstart in
+    its thread's model copy, whichever thread ran what before."""
     eps = jax.tree.map(np.asarray, canonical_batch())
-    with ph.RolloutEngine(CFG, threads=1, chunk=len(eps.turn)) as one, ph.RolloutEngine(CFG, threads=2, chunk=5) as two:
-        a, b = one.outcomes(eps), two.outcomes(eps)
+    n = len(eps.turn)
+    with ph.RolloutEngine(CFG, threads=1) as one, ph.RolloutEngine(CFG, threads=2) as two:
+        a = one.outcomes(eps)
+        tail, head = (two.outcomes(jax.tree.map(lambda x, s=s: x[s], eps)) for s in (slice(5, n), slice(0, 5)))
+    b = jax.tree.map(lambda x, y: np.concatenate([x, y]), head, tail)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         assert np.array_equal(x, y, equal_nan=True)

@@ -12,6 +12,9 @@
 #                                 does not keep it; its estimate, 29.7 GB, needs --max-gb above the default
 #                                 16): $OUT/learn-pool-paper-gpu.json
 #   options                       the grid's and the ceiling's XLA compile options accepted by this jax
+#   cengine                       bench physics --engine c on the host's cores, beside the rollout engine of
+#                                 .baseline-c (a folder holding an older curiojax/, e.g. f1da594's, from
+#                                 `git archive f1da594 curiojax | tar -x -C .baseline-c`): $OUT/physics-c-gpu-host.json
 cd "$(dirname "$0")/../.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 cj() { python3 -c 'import sys; from curiojax.cli import main; sys.exit(main())' "$@"; }
@@ -36,6 +39,9 @@ for step in "$@"; do
         --actions 7 --orderings 10 --baseline .baseline --max-gb 100 --tag paper-gpu --out-dir "$OUT" \
         > "$OUT/learn.log" 2>&1
       echo "learn rc $?"; tail -8 "$OUT/learn.log" ;;
+    cengine)
+      CURIOJAX_COMPILE_CACHE=/tmp/cc cj bench physics --engine c --baseline .baseline-c --tag gpu-host --out-dir "$OUT" \
+        > "$OUT/cengine.log" 2>&1; echo "cengine rc $?"; tail -3 "$OUT/cengine.log" ;;
     options)
       python3 -c 'import jax, jax.numpy as jnp
 from curiojax.infra import xla

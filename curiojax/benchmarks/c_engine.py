@@ -8,13 +8,16 @@ the rollout engine's own model (sleeping on), one thread, nothing recorded: the 
 is held to. Labels: the rollout
 engine against today's engine, against the same primitive-cylinder model compiled from each episode's
 XML (`reference_outcome`), and with "mjx" in --engine against MJX-JAX (on a CPU about one episode a
-second). Agreement counts the episodes flagged by neither side. Writes results/bench/physics-c-<tag>.json.
+second). Agreement counts the episodes flagged by neither side. With a baseline revision (--baseline REV
+or a folder holding its curiojax/), its rollout engine runs beside today's on the same episodes and cores,
+each in its own process, alternating (`beside_baseline`). Writes results/bench/physics-c-<tag>.json.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -27,7 +30,6 @@ from curiojax import physics as ph
 from curiojax.data.config import DataConfig
 from curiojax.infra.io import device_info, write_text_atomic
 from curiojax.physics import rollout as ro
-from curiojax.physics.model import _inertia, _park
 from curiojax.world import scene as sc
 
 LEARNABLE = Path(__file__).resolve().parents[2] / "sweeps" / "learnable.toml"
@@ -74,17 +76,13 @@ def bare_loop(physics: ph.PhysicsConfig, eps: ph.Episode) -> float:
     cfg = ro.rollout_config(physics)
     t = ro._Template.compile(cfg, float(eps.room_size[0]))
     m, d = t.model, mujoco.MjData(t.model)
-    mass = np.asarray(cfg.kind_mass, np.float64)[eps.kind]
-    inertia = _inertia(eps.kind, eps.half, cfg.object_mass if cfg.uniform_mass else mass, np)
-    park = np.asarray(_park(cfg, np))
-    steps = np.arange(cfg.n_steps) * cfg.timestep
+    fields = ro._fields(eps, t, cfg)
     total = 0.0
     for i in range(len(eps.turn)):
-        e = jax.tree.map(lambda x: x[i], eps)
-        ro._write(m, t, e, mass[i], inertia[i], park, cfg, d)
+        ro._write(m, t, fields, i, d)
         mujoco.mj_resetData(m, d)
-        d.qpos[:] = ph.initial_qpos(e, cfg, np)
-        ctrl = np.asarray(ph.controls(e, steps, cfg, np)).T
+        mujoco.mj_setState(m, d, fields.state0[i], ro._FULL)
+        ctrl = fields.control[i]
         t0 = time.perf_counter()
         for s in range(cfg.n_steps):
             d.ctrl[:] = ctrl[s]
@@ -102,12 +100,57 @@ def _timed(engine, eps: ph.Episode, warm: ph.Episode) -> tuple[ph.Outcome, float
     return out, time.perf_counter() - t0
 
 
+def engine_seconds(world: str, episodes: str, threads: int, calls: int, out: str) -> dict:
+    """In this process (today's package, or a baseline's first on the path): the rollout engine's outcomes
+    of the episodes saved in `episodes` (.npz of `Episode` fields) written to `out` (.npz of `Outcome`
+    fields), and the seconds of each of `calls` calls after a first one (threads started, template built)."""
+    with np.load(episodes) as f:
+        eps = ph.Episode(**{k: f[k] for k in f.files})
+    physics = worlds()[world].physics
+    with ph.RolloutEngine(physics, threads=threads) as engine:
+        engine.outcomes(jax.tree.map(lambda x: x[:threads], eps))
+        seconds = []
+        for _ in range(calls):
+            t0 = time.perf_counter()
+            outcome = engine.outcomes(eps)
+            seconds.append(time.perf_counter() - t0)
+    np.savez(out, **{f.name: getattr(outcome, f.name) for f in dataclasses.fields(outcome)})
+    return {"seconds": seconds, "module": ro.__file__}
+
+
+def beside_baseline(world: str, eps: ph.Episode, baseline: str, threads: int, rounds: int = 2) -> dict:
+    """Today's rollout engine and a baseline revision's on the same episodes and threads, each in its own
+    process, alternating `rounds` times (2 timed calls each): seconds and whether the outcomes are the
+    same bit for bit."""
+    import tempfile
+    from curiojax.benchmarks.baseline import ROOT, child, unpack
+    with tempfile.TemporaryDirectory() as tmp:
+        old = unpack(baseline, tmp + "/tree")
+        if old is None:
+            return {"baseline": baseline, "run": False, "reason": "not available (git archive failed)"}
+        np.savez(tmp + "/eps.npz", **{f.name: getattr(eps, f.name) for f in dataclasses.fields(eps)})
+        row = {"baseline": baseline, "threads": threads, "episodes": int(np.size(eps.turn)), "today_s": [],
+               "baseline_s": []}
+        for _ in range(rounds):
+            for name, tree in (("today", ROOT), ("baseline", old)):
+                ok, res = child(__file__, tree, "engine_seconds",
+                                [world, tmp + "/eps.npz", str(threads), "2", f"{tmp}/{name}.npz"], 3600)
+                if not ok:
+                    return dict(row, run=False, reason=f"{name}: {res}")
+                row[f"{name}_s"] += res["seconds"]
+                row[f"{name}_module"] = res["module"]
+        with np.load(tmp + "/today.npz") as a, np.load(tmp + "/baseline.npz") as b:
+            row["identical_outcomes"] = all(np.array_equal(a[k], b[k], equal_nan=True) for k in a.files)
+        row["speedup_min_over_min"] = min(row["baseline_s"]) / min(row["today_s"])
+    return dict(row, run=True)
+
+
 def _rate(n_eps: int, n_steps: int, sec: float) -> dict:
     return {"seconds": sec, "episodes_per_s": n_eps / sec, "env_steps_per_s": n_eps * n_steps / sec}
 
 
 def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = None, with_mjx: bool = False,
-        episodes: int | None = None) -> int:
+        episodes: int | None = None, baseline: str | None = None) -> int:
     n = episodes or (28 if quick else 560)
     cores = os.cpu_count() or 1
     result = {"benchmark": "physics-c", "device": device_info(), "cores": cores, "episodes": n, "worlds": {}}
@@ -145,6 +188,8 @@ def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = N
                                 "today_c": float(np.asarray(old.flagged).mean())}
         row["traversable_rate"] = {"rollout": float(np.asarray(new.traversable).mean()),
                                    "today_c": float(np.asarray(old.traversable).mean())}
+        if baseline:
+            row["rollout_beside_baseline"] = beside_baseline(name, eps, baseline, cores)
         result["worlds"][name] = row
         print(json.dumps({name: row}), flush=True)
         write_text_atomic(path, json.dumps(result, indent=1))
@@ -161,3 +206,8 @@ def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = N
             write_text_atomic(path, json.dumps(result, indent=1))
     print(f"wrote {path}")
     return 0
+
+
+if __name__ == "__main__":   # a child of beside_baseline, against today's package or a baseline's
+    fn, *args = sys.argv[1:]
+    print(json.dumps({"engine_seconds": engine_seconds}[fn](args[0], args[1], int(args[2]), int(args[3]), args[4])))

@@ -13,9 +13,7 @@ Writes results/bench/learn-pool-<tag>.json.
 from __future__ import annotations
 
 import json
-import os
 import resource  # not curiojax.infra.io.peak_rss_gib: measure() runs against a baseline package too
-import subprocess
 import sys
 import tempfile
 import time
@@ -72,52 +70,26 @@ def estimate_gb(n: int, n_features: int, n_select: int, n_test: int, actions: in
     return (orderings * g.bytes_per_ordering(shapes, cfg) + data) / 2**30
 
 
-def _child(tree: Path, fn: str, args: list[str], timeout_s: int) -> tuple[bool, dict | str]:
-    """Runs `fn` of this file in a fresh process that imports the package of `tree` (today's or the
-    baseline's): the same measurement for both solvers."""
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(tree), os.environ.get("PYTHONPATH")])))
-    child = subprocess.run([sys.executable, __file__, fn, *args], capture_output=True, text=True, timeout=timeout_s,
-                           env=env, cwd=tree)
-    if child.returncode == 0:
-        return True, json.loads(child.stdout.strip().splitlines()[-1])
-    return False, (child.stderr.strip().splitlines() or ["(no message)"])[-1][:200]
-
-
-def _unpack(rev: str, into: str) -> Path | None:
-    """The package at git revision `rev` under `into`, or `rev` itself when it is a folder holding a
-    `curiojax/` package (a machine without the repository's history); None (and why on stderr) when
-    neither works."""
-    if (Path(rev) / "curiojax" / "__init__.py").is_file():
-        return Path(rev).resolve()
-    try:
-        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "curiojax"], capture_output=True,
-                                 check=True).stdout
-        subprocess.run(["tar", "-x", "-C", into], input=archive, check=True, capture_output=True)
-    except (OSError, subprocess.CalledProcessError) as e:
-        print(f"baseline {rev}: not available ({' '.join(str(e).split())[:160]})", file=sys.stderr)
-        return None
-    return Path(into)
-
-
 def run(pools: list[int], out_dir: str = "results/bench", tag: str | None = None, max_gb: float = 16.0,
         timeout_s: int = 3600, baseline: str | None = BASELINE, cold_only: bool = False, **sizes) -> int:
     # imported here, not at the top: the children import this file against a baseline's package too
+    from curiojax.benchmarks.baseline import child, unpack
     from curiojax.infra.io import device_info, write_text_atomic
     sizes = dict(SIZES, **{k: v for k, v in sizes.items() if v is not None})
     path = Path(out_dir) / f"learn-pool-{tag or 'cpu'}.json"
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        old = _unpack(baseline, tmp) if baseline not in (None, "none") else None
+        old = unpack(baseline, tmp) if baseline not in (None, "none") else None
         solvers = [("today", ROOT)] + ([(f"baseline {baseline}", old)] if old else [])
         for n in pools:
             args = [str(n)] + [str(sizes[k]) for k in SIZES]
             for name, cwd in solvers:
-                ok, est = _child(cwd, "estimate_gb", args, timeout_s)
+                ok, est = child(__file__, cwd, "estimate_gb", args, timeout_s)
                 row = dict(solver=name, n=n, estimate_gb=est if ok else None)
                 if ok and est > max_gb:
                     row.update(run=False, reason=f"estimate above --max-gb {max_gb:g}")
                 else:
-                    ok, out = _child(cwd, "measure", args + (["0"] if cold_only else []), timeout_s)
+                    ok, out = child(__file__, cwd, "measure", args + (["0"] if cold_only else []), timeout_s)
                     row.update(dict(out, run=True) if ok else dict(run=False, reason=out))
                 rows.append(row)
                 print(json.dumps(row), flush=True)

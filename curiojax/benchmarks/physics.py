@@ -158,13 +158,14 @@ def warp_step_breakdown(config: ph.PhysicsConfig, ep: ph.Episode, worlds: int,
 
 
 def run(out_dir: str = "results/bench", quick: bool = False, tag: str | None = None,
-        batches: list[int] | None = None, engines: list[str] | None = None) -> int:
+        batches: list[int] | None = None, engines: list[str] | None = None, baseline: str | None = None) -> int:
     """Times the labeller at `batches` (default 256 4096 16384 on a GPU, 64 on a CPU; 16 with quick) for
     each of `engines` (default ["mjx"]) and writes out_dir/physics-<tag>.json (tag: default gpu / cpu)."""
     engines = list(engines or ["mjx"])
     if "c" in engines:   # the CPU data engine: its own benchmark (curiojax.benchmarks.c_engine)
         from curiojax.benchmarks import c_engine
-        return c_engine.run(out_dir, quick=quick, tag=tag, with_mjx="mjx" in engines)
+        return c_engine.run(out_dir, quick=quick, tag=tag, with_mjx="mjx" in engines,
+                            episodes=batches[0] if batches else None, baseline=baseline)
     info = device_info()
     on_gpu = info["platform"] == "gpu"
     batches = list(batches or ([16] if quick else ([256, 4096, 16384] if on_gpu else [64])))

@@ -13,7 +13,7 @@ def main(args) -> int:
     module = importlib.import_module(f"curiojax.benchmarks.{args.name}")
     kwargs = dict(out_dir=args.out_dir, quick=args.quick, tag=args.tag)
     if args.name == "physics":
-        kwargs.update(batches=args.batches, engines=args.engine)
+        kwargs.update(batches=args.batches, engines=args.engine, baseline=args.baseline)
     if args.name == "online":
         kwargs.update(dataset=args.dataset, public=args.public, orderings=args.orderings,
                       n_bootstrap=args.n_bootstrap, checkpoints=args.checkpoints, scaling=args.scaling,

@@ -20,7 +20,7 @@ TRACE_EVERY = 10   # steps between the picture's path samples
 
 def _c_engine(eps: ph.Episode, config: ph.PhysicsConfig, trace: bool):
     """The seven episodes stepped by C MuJoCo as the datasets' engine "c" steps them (numpy)."""
-    with ph.RolloutEngine(config, chunk=len(config.angles_deg)) as engine:
+    with ph.RolloutEngine(config) as engine:
         result = engine.outcomes(jax.tree.map(np.asarray, eps), TRACE_EVERY if trace else 0)
     return result if trace else (result, None)
 
