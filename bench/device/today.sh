@@ -12,6 +12,7 @@
 #                                 does not keep it; its estimate, 29.7 GB, needs --max-gb above the default
 #                                 16): $OUT/learn-pool-paper-gpu.json
 #   options                       the grid's and the ceiling's XLA compile options accepted by this jax
+#   check                         bench/gpu_check.py 2: the scanner on the GPU against C's rays, $OUT/scan-gpu-check.json
 #   cengine                       bench physics --engine c on the host's cores, beside the rollout engine of
 #                                 .baseline-c (a folder holding an older curiojax/, e.g. f1da594's, from
 #                                 `git archive f1da594 curiojax | tar -x -C .baseline-c`): $OUT/physics-c-gpu-host.json
@@ -39,6 +40,8 @@ for step in "$@"; do
         --actions 7 --orderings 10 --baseline .baseline --max-gb 100 --tag paper-gpu --out-dir "$OUT" \
         > "$OUT/learn.log" 2>&1
       echo "learn rc $?"; tail -8 "$OUT/learn.log" ;;
+    check)
+      timeout 240 python3 bench/gpu_check.py 2 > "$OUT/scan-gpu-check.json"; echo "gpu_check rc $?"; cat "$OUT/scan-gpu-check.json" ;;
     cengine)
       CURIOJAX_COMPILE_CACHE=/tmp/cc cj bench physics --engine c --baseline .baseline-c --tag gpu-host --out-dir "$OUT" \
         > "$OUT/cengine.log" 2>&1; echo "cengine rc $?"; tail -3 "$OUT/cengine.log" ;;

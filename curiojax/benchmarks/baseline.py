@@ -28,10 +28,12 @@ def unpack(rev: str, into: str) -> Path | None:
     return Path(into)
 
 
-def child(script: str, tree: Path, fn: str, args: list[str], timeout_s: int) -> tuple[bool, dict | str]:
+def child(script: str, tree: Path, fn: str, args: list[str], timeout_s: int, **env_vars: str) -> tuple[bool, dict | str]:
     """Runs `python script fn args...` in a fresh process that imports the package of `tree` (today's or a
-    baseline's); (True, the JSON of its last stdout line) or (False, its last stderr line)."""
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(tree), os.environ.get("PYTHONPATH")])))
+    baseline's), with env_vars added to its environment; (True, the JSON of its last stdout line) or
+    (False, its last stderr line)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(tree), os.environ.get("PYTHONPATH")])),
+               **env_vars)
     run = subprocess.run([sys.executable, script, fn, *args], capture_output=True, text=True, timeout=timeout_s,
                          env=env, cwd=tree)
     if run.returncode == 0:

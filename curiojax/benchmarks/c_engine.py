@@ -133,8 +133,10 @@ def beside_baseline(world: str, eps: ph.Episode, baseline: str, threads: int, ro
                "baseline_s": []}
         for _ in range(rounds):
             for name, tree in (("today", ROOT), ("baseline", old)):
+                # JAX on the CPU: the parent holds the accelerator's memory (the engine needs none of it)
                 ok, res = child(__file__, tree, "engine_seconds",
-                                [world, tmp + "/eps.npz", str(threads), "2", f"{tmp}/{name}.npz"], 3600)
+                                [world, tmp + "/eps.npz", str(threads), "2", f"{tmp}/{name}.npz"], 3600,
+                                JAX_PLATFORMS="cpu")
                 if not ok:
                     return dict(row, run=False, reason=f"{name}: {res}")
                 row[f"{name}_s"] += res["seconds"]
