@@ -77,13 +77,15 @@ class _Reading:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class _Learning:
-    """`stream`'s loop carry. reading: `_Reading`; state: the R runs' `SVMState`; consumed_at (R, L): the
-    candidates used when each slot was labelled; snaps (R, Q, L), bias (R, Q), violation (R, Q): the
-    checkpoints' models as learnt; used (A', n): the candidates each of the A' LASVM runs has drawn
-    (None without LASVM runs)."""
+    """`stream`'s loop carry. reading: `_Reading`; state: the R runs' `SVMState`; going (R,) int32: the
+    steps a run finishing a checkpoint's model across labellings has taken (0: none finishing);
+    consumed_at (R, L): the candidates used when each slot was labelled; snaps (R, Q, L), bias (R, Q),
+    violation (R, Q): the checkpoints' models as learnt; used (A', n): the candidates each of the A'
+    LASVM runs has drawn (None without LASVM runs)."""
 
     reading: _Reading
     state: SVMState
+    going: jax.Array
     consumed_at: jax.Array
     snaps: jax.Array
     bias: jax.Array
@@ -102,7 +104,11 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
 
     The loops run the R runs together (the loop condition: any run still learning; each run masks its
     own updates row by row) rather than under vmap, whose while_loop would select the whole carry,
-    O(R L m), at every step."""
+    O(R L m), at every step. A checkpoint's finishing (up to cfg.finish steps) is done in one of two
+    ways, chosen by the layout: with every run side by side (an accelerator) a finishing run takes its
+    steps cfg.reprocess at a time alongside the other runs' labellings, reading nothing until its model is
+    finished, so that no run's finishing stalls the R; otherwise (a CPU) the finishing runs go on in
+    gathered groups at once (`reprocess`). A run's own steps are the same either way."""
     n, (R, L) = pool.n, boot.alpha.shape
     dual = DUALS[cfg.bias]
     ckpt = jnp.asarray(checkpoints, jnp.int32)
@@ -124,6 +130,7 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
     rows_r = jnp.arange(R)
     m = boot.w.shape[1]
     group_size = xla.side_by_side(R)
+    interleave = group_size >= R   # every run side by side: finishing alongside the labellings
 
     lanes_o, tau_o = part(lanes, ordered), tau[ordered]
 
@@ -140,11 +147,11 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
             return picks[j], Zq[j], n_free > 0
         return jax.vmap(one)(lanes, w, b, used, keys)
 
-    def read(state, r: _Reading) -> _Reading:
-        """Every searching run of an ordering reads its next candidate: a hit waits to be labelled, a
-        miss moves on, the end of the ordering ends the run."""
+    def read(state, fin, r: _Reading) -> _Reading:
+        """Every searching run of an ordering (not finishing a model: fin (R,)) reads its next candidate:
+        a hit waits to be labelled, a miss moves on, the end of the ordering ends the run."""
         done, p, wait = r.done, r.p, r.wait
-        on = ~done[ordered] & ~wait & (p < n)
+        on = ~done[ordered] & ~wait & (p < n) & ~fin[ordered]
         zq = look(lanes_o, pool, jnp.minimum(p, n - 1))
         fq = jnp.einsum("rm,rm->r", state.w[ordered], zq, precision=_HI) + state.b[ordered]
         hit = on & (~curious | (jnp.abs(fq) < tau_o))
@@ -154,9 +161,10 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
                         n_used=r.n_used.at[ordered].set(jnp.where(ended, n, r.n_used[ordered])),
                         p=p, wait=wait | hit, z=jnp.where(hit[:, None], zq, r.z))
 
-    def ready(r: _Reading):
-        """Whether to label now: half of the running runs wait (LASVM's always do), or none can read on."""
-        live = ~r.done
+    def ready(fin, r: _Reading):
+        """Whether to label now: half of the running runs (not finishing) wait (LASVM's always do), or
+        none can read on."""
+        live = ~r.done & ~fin
         waiting = jnp.zeros(R, bool).at[active].set(live[active])
         reading = jnp.zeros((), bool)
         if ordered.size:
@@ -202,26 +210,48 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
         new = refresh(dataclasses.replace(state, alpha=alpha, F=F))
         return jax.tree.map(lambda a, b: jnp.where(on.reshape((R,) + (1,) * (a.ndim - 1)), a, b), new, state)
 
-    def solve(state, on):
+    def advance(state, alpha, F, on, budget, going):
+        """Interleaved REPROCESS: the runs `on` take their first cfg.reprocess steps, the runs finishing
+        (going > 0) cfg.reprocess more; a run still violating below its budget goes on at the next
+        labelling (its alpha and F carried, not refreshed). Returns (state, going)."""
+        used = jnp.arange(L)[None] < state.count[:, None]
+        s, K = state.s, state.K
+        fin = going > 0
+        run = on | fin
+        k0 = jnp.where(fin, going, 0)
+        alpha, F, k = steps(alpha, F, k0, s, K, used, run, jnp.minimum(budget, k0 + cfg.reprocess))
+        still = run & (k < budget) & (viol(alpha, s, F, used) >= _TARGET * cfg.tol)
+        stepped = dataclasses.replace(state, alpha=alpha, F=F)
+        new = refresh(stepped)
+        settled = run & ~still
+        rows = lambda m, a: m.reshape((R,) + (1,) * (a.ndim - 1))   # noqa: E731
+        state = jax.tree.map(lambda a, b, c: jnp.where(rows(settled, a), a, jnp.where(rows(still, a), b, c)),
+                             new, stepped, state)
+        return state, jnp.where(still, k, 0)
+
+    def solve(state, on, going):
         """PROCESS the new slot, then REPROCESS: at most cfg.reprocess steps, cfg.finish where the
-        interaction is a checkpoint's (a scored model)."""
+        interaction is a checkpoint's (a scored model); interleaved, the finishing runs go on too.
+        Returns (state, going)."""
         used = jnp.arange(L)[None] < state.count[:, None]
         budget = jnp.where(jnp.isin(state.count, ckpt), max(cfg.finish, cfg.reprocess), cfg.reprocess)
         alpha, F = first(state.alpha, state.s, state.F, state.K, used, state.count - 1)
         alpha, F = jnp.where(on[:, None], alpha, state.alpha), jnp.where(on[:, None], F, state.F)
-        return reprocess(state, alpha, F, on, budget)
+        if interleave:
+            return advance(state, alpha, F, on, budget, going)
+        return reprocess(state, alpha, F, on, budget), going
 
     def learn(c: _Learning) -> _Learning:
         """Every waiting run labels its candidate (LASVM's pick theirs now), in one batched step."""
         r, state, used = c.reading, c.state, c.used
-        done = r.done
+        done, was = r.done, c.going > 0
         z, p, on, n_used = jnp.zeros((R, m), jnp.float32), jnp.zeros(R, jnp.int32), jnp.zeros(R, bool), r.n_used
         if ordered.size:
             z, p = z.at[ordered].set(r.z), p.at[ordered].set(r.p)
             on = on.at[ordered].set(r.wait)
             n_used = n_used.at[ordered].set(jnp.where(r.wait, r.p + 1, n_used[ordered]))
         if active.size:
-            live = ~done[active]
+            live = ~done[active] & ~was[active]
             # a run's t-th draw from its own key: independent of when the other runs label
             keys = jax.vmap(jax.random.fold_in)(key[active], state.count[active] - nb[active])
             q, zq, ok = pick(state.w[active], state.b[active], part(lanes, active), used, keys)
@@ -233,19 +263,20 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
             rows = jnp.arange(active.size)
             used = used.at[rows, q].set(used[rows, q] | take)
         state, slot = admit(state, z, sign(lanes, pool, jnp.minimum(p, n - 1)), p, on)
-        state = solve(state, on)
-        # the model of a checkpoint's interaction, kept as it is learnt
+        state, going = solve(state, on, c.going)
+        fin = going > 0
+        # the model of a checkpoint's interaction, kept once it is learnt and finished
         q = jnp.minimum(jnp.searchsorted(ckpt, state.count), n_q - 1)
-        hit = on & (ckpt[q] == state.count)
+        hit = (on | was) & ~fin & (ckpt[q] == state.count)
         v = viol(state.alpha, state.s, state.F, jnp.arange(L)[None] < state.count[:, None])
-        done = done | (state.count >= top)
+        done = done | ((state.count >= top) & ~fin)
         r = dataclasses.replace(r, n_used=n_used, done=done)
         if ordered.size:   # a run whose ordering ends with its candidate ends with it
             q_o = jnp.where(r.wait, r.p + 1, r.p)
             r = dataclasses.replace(r, p=q_o, wait=jnp.zeros_like(r.wait),
-                                    done=done.at[ordered].set(done[ordered] | (q_o >= n)))
+                                    done=done.at[ordered].set(done[ordered] | ((q_o >= n) & ~fin[ordered])))
         return _Learning(
-            reading=r, state=state, used=used,
+            reading=r, state=state, going=going, used=used,
             snaps=c.snaps.at[rows_r, q].set(jnp.where(hit[:, None], state.alpha, c.snaps[rows_r, q])),
             bias=c.bias.at[rows_r, q].set(jnp.where(hit, state.b, c.bias[rows_r, q])),
             violation=c.violation.at[rows_r, q].set(jnp.where(hit, v, c.violation[rows_r, q])),
@@ -256,9 +287,9 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
     # once `ready`. A run's own sequence of steps does not depend on the others.
     def body(c: _Learning) -> _Learning:
         if ordered.size:
-            state = c.state
-            c = dataclasses.replace(c, reading=jax.lax.while_loop(lambda r: ~ready(r), lambda r: read(state, r),
-                                                                  c.reading))
+            state, fin = c.state, c.going > 0
+            c = dataclasses.replace(c, reading=jax.lax.while_loop(lambda r: ~ready(fin, r),
+                                                                  lambda r: read(state, fin, r), c.reading))
         return learn(c)
 
     boot_violation = viol(boot.alpha, boot.s, boot.F, jnp.arange(L)[None] < nb[:, None])
@@ -267,7 +298,7 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
         reading=_Reading(done=nb >= top, n_used=nb, p=nb[ordered] if o else None,
                          wait=jnp.zeros(ordered.size, bool) if o else None,
                          z=jnp.zeros((ordered.size, m), jnp.float32) if o else None),
-        state=boot, consumed_at=jnp.zeros((R, L), jnp.int32),
+        state=boot, going=jnp.zeros(R, jnp.int32), consumed_at=jnp.zeros((R, L), jnp.int32),
         snaps=jnp.broadcast_to(boot.alpha[:, None], (R, n_q, L)), bias=jnp.broadcast_to(boot.b[:, None], (R, n_q)),
         violation=jnp.broadcast_to(boot_violation[:, None], (R, n_q)),
         used=jnp.arange(n)[None] < nb[active][:, None] if active.size else None)
