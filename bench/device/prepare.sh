@@ -24,6 +24,7 @@ if [ "${1:-}" = "--warp" ]; then
   (cd "$tmp" && python3 -m zipfile -e warp_lang-*.whl pkg)
   mkdir -p .warp
   xz -9e -c "$tmp/pkg/warp/bin/warp.so" | split -b 19500000 -d - .warp/warp.so.xz.part
+  cat .warp/warp.so.xz.part* | sha256sum | sed 's#-$#/tmp/warp.so.xz#' > .warp/warp.so.xz.sha256   # run3.sh checks it
   rm -f "$tmp/pkg/warp/bin/warp.so" "$tmp/pkg/warp/bin/warp-clang.so"; rm -rf "$tmp/pkg/warp/examples"
   tar -C "$tmp/pkg" -cJf .warp/rest.tar.xz .
   rm -rf "$tmp"
