@@ -147,11 +147,13 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
             return picks[j], Zq[j], n_free > 0
         return jax.vmap(one)(lanes, w, b, used, keys)
 
-    def read(state, fin, r: _Reading) -> _Reading:
-        """Every searching run of an ordering (not finishing a model: fin (R,)) reads its next candidate:
-        a hit waits to be labelled, a miss moves on, the end of the ordering ends the run."""
+    def read(state, fin_o, r: _Reading) -> _Reading:
+        """Every searching run of an ordering (interleaved: not finishing a model, fin_o (O,)) reads its
+        next candidate: a hit waits to be labelled, a miss moves on, the end of the ordering ends the run."""
         done, p, wait = r.done, r.p, r.wait
-        on = ~done[ordered] & ~wait & (p < n) & ~fin[ordered]
+        on = ~done[ordered] & ~wait & (p < n)
+        if fin_o is not None:   # the read loop is the CPU's hottest: no masks where none can finish
+            on = on & ~fin_o
         zq = look(lanes_o, pool, jnp.minimum(p, n - 1))
         fq = jnp.einsum("rm,rm->r", state.w[ordered], zq, precision=_HI) + state.b[ordered]
         hit = on & (~curious | (jnp.abs(fq) < tau_o))
@@ -162,9 +164,9 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
                         p=p, wait=wait | hit, z=jnp.where(hit[:, None], zq, r.z))
 
     def ready(fin, r: _Reading):
-        """Whether to label now: half of the running runs (not finishing) wait (LASVM's always do), or
-        none can read on."""
-        live = ~r.done & ~fin
+        """Whether to label now: half of the running runs (interleaved: not finishing, fin (R,)) wait
+        (LASVM's always do), or none can read on."""
+        live = ~r.done if fin is None else ~r.done & ~fin
         waiting = jnp.zeros(R, bool).at[active].set(live[active])
         reading = jnp.zeros((), bool)
         if ordered.size:
@@ -287,9 +289,10 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
     # once `ready`. A run's own sequence of steps does not depend on the others.
     def body(c: _Learning) -> _Learning:
         if ordered.size:
-            state, fin = c.state, c.going > 0
+            state, fin = c.state, (c.going > 0 if interleave else None)
+            fin_o = None if fin is None else fin[ordered]
             c = dataclasses.replace(c, reading=jax.lax.while_loop(lambda r: ~ready(fin, r),
-                                                                  lambda r: read(state, fin, r), c.reading))
+                                                                  lambda r: read(state, fin_o, r), c.reading))
         return learn(c)
 
     boot_violation = viol(boot.alpha, boot.s, boot.F, jnp.arange(L)[None] < nb[:, None])
