@@ -67,4 +67,7 @@ def test_rollout_engine_beside_its_baseline_gives_the_same_outcomes():
     row = c_engine.beside_baseline("paper", eps, "f1da594" if has else str(root), threads=2, rounds=1)
     assert row["run"] and row["identical_outcomes"], row
     assert len(row["today_s"]) == len(row["baseline_s"]) == 2 and min(row["today_s"]) > 0
-    assert row["baseline_module"] != row["today_module"] if has else np.isfinite(row["speedup_min_over_min"])
+    if has:   # the baseline's engine, not today's under another name
+        assert row["baseline_module"] != row["today_module"]
+    else:
+        assert np.isfinite(row["speedup_min_over_min"])

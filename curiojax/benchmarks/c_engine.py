@@ -18,6 +18,7 @@ import dataclasses
 import json
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -122,7 +123,7 @@ def beside_baseline(world: str, eps: ph.Episode, baseline: str, threads: int, ro
     """Today's rollout engine and a baseline revision's on the same episodes and threads, each in its own
     process, alternating `rounds` times (2 timed calls each): seconds and whether the outcomes are the
     same bit for bit."""
-    import tempfile
+    # imported here, not at the top: the children run this file against a baseline's package, which may lack it
     from curiojax.benchmarks.baseline import ROOT, child, unpack
     with tempfile.TemporaryDirectory() as tmp:
         old = unpack(baseline, tmp + "/tree")

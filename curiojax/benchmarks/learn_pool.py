@@ -22,7 +22,6 @@ from types import SimpleNamespace
 
 SIZES = dict(n_features=300, n_select=100, n_test=1000, actions=1, orderings=1)
 BASELINE = "3aafa25"   # the dual solver with an n x n Gram per (action, bootstrap size)
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def _grid_api() -> SimpleNamespace:
@@ -73,7 +72,7 @@ def estimate_gb(n: int, n_features: int, n_select: int, n_test: int, actions: in
 def run(pools: list[int], out_dir: str = "results/bench", tag: str | None = None, max_gb: float = 16.0,
         timeout_s: int = 3600, baseline: str | None = BASELINE, cold_only: bool = False, **sizes) -> int:
     # imported here, not at the top: the children import this file against a baseline's package too
-    from curiojax.benchmarks.baseline import child, unpack
+    from curiojax.benchmarks.baseline import ROOT, child, unpack
     from curiojax.infra.io import device_info, write_text_atomic
     sizes = dict(SIZES, **{k: v for k, v in sizes.items() if v is not None})
     path = Path(out_dir) / f"learn-pool-{tag or 'cpu'}.json"

@@ -127,6 +127,7 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
     viol = jax.vmap(functools.partial(dual.violation, C=cfg.C))
     refresh = jax.vmap(lambda st: _refresh(st, dual, cfg.C))
     part = lambda tree, rows: jax.tree.map(lambda x: x[rows], tree)   # noqa: E731
+    by_run = lambda mask, x: mask.reshape((R,) + (1,) * (x.ndim - 1))   # noqa: E731  (R,) against (R, ...)
     rows_r = jnp.arange(R)
     m = boot.w.shape[1]
     group_size = xla.side_by_side(R)
@@ -210,7 +211,7 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
 
             alpha, F, k, _ = jax.lax.while_loop(lambda c: jnp.any(c[3]), group, (alpha, F, k, rest))
         new = refresh(dataclasses.replace(state, alpha=alpha, F=F))
-        return jax.tree.map(lambda a, b: jnp.where(on.reshape((R,) + (1,) * (a.ndim - 1)), a, b), new, state)
+        return jax.tree.map(lambda a, b: jnp.where(by_run(on, a), a, b), new, state)
 
     def advance(state, alpha, F, on, budget, going):
         """Interleaved REPROCESS: the runs `on` take their first cfg.reprocess steps, the runs finishing
@@ -226,8 +227,7 @@ def stream(pool: Pool, lanes: Lane, boot: SVMState, rule: tuple[int, ...], tau: 
         stepped = dataclasses.replace(state, alpha=alpha, F=F)
         new = refresh(stepped)
         settled = run & ~still
-        rows = lambda m, a: m.reshape((R,) + (1,) * (a.ndim - 1))   # noqa: E731
-        state = jax.tree.map(lambda a, b, c: jnp.where(rows(settled, a), a, jnp.where(rows(still, a), b, c)),
+        state = jax.tree.map(lambda a, b, c: jnp.where(by_run(settled, a), a, jnp.where(by_run(still, a), b, c)),
                              new, stepped, state)
         return state, jnp.where(still, k, 0)
 

@@ -423,7 +423,8 @@ def scan_raw(scene: Scene, pose: jax.Array, config: ScannerConfig = ScannerConfi
     # Rays in tile layout (3, Tr, Tc, t, t, 1): component, row-tile, column-tile, row in tile, column in
     # tile, candidate axis. Materialised (the barrier): fused into the intersection kernels, the
     # directions' sines and cosines were evaluated again for every (ray, candidate) in each of them.
-    d_tiles = jax.lax.optimization_barrier(_grid_dirs(el.reshape(tr, 1, t, 1, 1), az.reshape(1, tc, 1, t, 1) + pose[2]))
+    d_tiles = jax.lax.optimization_barrier(_grid_dirs(el.reshape(tr, 1, t, 1, 1),
+                                                      az.reshape(1, tc, 1, t, 1) + pose[2]))
     casting = CASTINGS[PLATFORM_CASTING.get(jax.default_backend(), "top-k") if casting is None else casting]
     idx, cand_near, cert = casting.candidates(*_tile_meets(prims, origin, pose[2], el, az, config),
                                               min(config.candidates, prims.valid.shape[0]))

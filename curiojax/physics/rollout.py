@@ -95,7 +95,8 @@ def _fields(e: Episode, t: _Template, config: PhysicsConfig) -> _Fields:
     size = np.where((group == 0)[:, None], half,
                     np.where((group == 1)[:, None], np.stack([half[..., 0], zero, zero], -1),
                              np.stack([half[..., 0], half[..., 2], zero], -1)))
-    ext = np.where((group == 0)[:, None], half, np.where((group == 1)[:, None], half[..., [0, 0, 0]], half[..., [0, 0, 2]]))
+    ext = np.where((group == 0)[:, None], half,
+                   np.where((group == 1)[:, None], half[..., [0, 0, 0]], half[..., [0, 0, 2]]))
     rbound = np.where(group == 0, np.linalg.norm(half, axis=-1),
                       np.where(group == 1, half[..., 0], np.linalg.norm(half[..., 1:], axis=-1)))
     mass = np.asarray(config.kind_mass, np.float64)[e.kind]
@@ -104,7 +105,7 @@ def _fields(e: Episode, t: _Template, config: PhysicsConfig) -> _Fields:
     quat = np.where(e.active[..., None], e.quat, np.array([1.0, 0, 0, 0]))
     h = e.heading.astype(np.float64)
     robot_pos = np.stack([e.robot_xy[:, 0], e.robot_xy[:, 1],
-                          np.full(n, config.robot.height / 2 + ROBOT_CLEARANCE)], -1).astype(np.float64)
+                          np.full(n, config.robot.height / 2 + ROBOT_CLEARANCE)], -1)   # float64
     robot_quat = np.stack([np.cos(h / 2), np.zeros(n), np.zeros(n), np.sin(h / 2)], -1)   # model._heading_quat
     objects = np.concatenate([pos, quat], -1).reshape(n, 7 * k)
     state0 = np.zeros((n, t.n_state))
@@ -116,7 +117,7 @@ def _fields(e: Episode, t: _Template, config: PhysicsConfig) -> _Fields:
     control = np.stack([np.broadcast_to(np.where(turning, 0.0, config.speed), yaw_rate.shape),
                         np.zeros(yaw_rate.shape), yaw_rate], -1)
     return _Fields(geom_size=size, geom_rbound=rbound, geom_aabb=np.concatenate([np.zeros_like(ext), ext], -1),
-                   body_mass=np.broadcast_to(mass, (n, k)), body_inertia=inertia,
+                   body_mass=mass, body_inertia=inertia,
                    body_gravcomp=np.where(e.active, 0.0, 1.0),
                    body_pos=np.concatenate([pos, robot_pos[:, None]], 1),
                    body_quat=np.concatenate([quat, robot_quat[:, None]], 1),
@@ -251,9 +252,7 @@ class RolloutEngine:
         rows = _Rows.empty(n, t, config.k_objects, -(-config.n_steps // trace_every) if trace_every else 0)
 
         def one(i: int) -> None:
-            workers = getattr(self._local, "workers", None)
-            if workers is None:
-                workers = self._local.workers = {}
+            workers = self._local.__dict__.setdefault("workers", {})
             if room not in workers:
                 workers[room] = _Worker(t, config.n_steps)
             workers[room].run(t, fields, i, e, config, rows, trace_every)
