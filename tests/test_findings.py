@@ -1,6 +1,7 @@
 """The findings (`curiojax.experiment.findings`): the signed-rank test against SciPy's exact Wilcoxon, the verdict rules,
 and a results folder with planted effects whose report must name each claim's verdict."""
 import csv
+import itertools
 import json
 import math
 
@@ -23,6 +24,56 @@ def test_signed_rank_matches_scipy_exact():
     d = rng.normal(0.4, 1.0, 40)      # beyond EXACT_UP_TO: random flips, close to the exact value
     assert abs(findings.signed_rank_p(d) - stats.wilcoxon(d, method="exact").pvalue) < 0.01
     assert findings.signed_rank_p(np.zeros(5)) == 1.0
+
+
+def test_median_interval_is_the_median_of_the_resamples():
+    """The interval's bootstrap medians come from draw counts, not sorts: the same numbers as np.median
+    of every resample, for odd and even n, tied values and a caller's generator."""
+    rng = np.random.default_rng(3)
+    for n, ties in ((1, False), (2, False), (7, True), (40, False), (100, True), (101, False)):
+        d = np.round(rng.normal(size=n), 1) if ties else rng.normal(size=n)
+        for seed in (None, 5):
+            draws = np.random.default_rng(findings.SEED if seed is None else seed).integers(0, n, (findings.BOOTSTRAP, n))
+            lo, hi = np.percentile(np.median(d[draws], axis=1), [2.5, 97.5])
+            got = findings.median_interval(d, None if seed is None else np.random.default_rng(seed))
+            assert got == (float(np.median(d)), float(lo), float(hi)), (n, ties, seed)
+
+
+def test_table_reads_a_results_file_row_by_row(tmp_path):
+    """`report.Table` (column by column) against a row-by-row reading of the same file: shuffled rows,
+    empty scores, tau = inf, a cell's rows missing at one checkpoint."""
+    rng = np.random.default_rng(4)
+    cells = [("curious", 50, "0.5"), ("curious", 10, "inf"), ("lasvm", 50, "0.5"), ("curious", 100, "0.05")]
+    rows = []
+    for (rule, nb, tau), a, o, q in itertools.product(cells, (0, 2), (1, 0, 3), (100, 250, 400)):
+        if (rule, q) == ("lasvm", 250):
+            continue
+        score = lambda: "" if rng.random() < 0.1 else f"{rng.random():.6f}"   # noqa: E731
+        rows.append(dict(action=a, ordering=o, rule=rule, tau=tau, n_bootstrap=nb, checkpoint=q, accuracy=score(),
+                         balanced_accuracy=score(), auc=score(), violation=score(),
+                         candidates_used=int(rng.integers(50, 3000)), reached=int(rng.random() < 0.8)))
+    rng.shuffle(rows)
+    path = tmp_path / "results.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, RESULT_COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
+    t = report.Table(path, "checkpoint", "auc")
+    key = lambda r: Cell(r["rule"], int(r["n_bootstrap"]), float(r["tau"]))   # noqa: E731
+    assert t.cells == sorted({key(r) for r in rows}, key=report._cell_order)
+    assert (t.actions, t.orderings, t.at) == ([0, 2], [0, 1, 3], [100, 250, 400])
+    seen = np.zeros(t.reached.shape, bool)
+    num = lambda v: np.nan if v == "" else float(v)   # noqa: E731
+    for r in rows:
+        i = (t.cells.index(key(r)), t.actions.index(r["action"]), t.orderings.index(r["ordering"]),
+             t.at.index(r["checkpoint"]))
+        seen[i] = True
+        for m in report.METRICS:
+            assert np.array_equal(t.scores[m][i], num(r[m]), equal_nan=True)
+        assert np.array_equal(t.violation[i], num(r["violation"]), equal_nan=True)
+        assert t.used[i] == r["candidates_used"] and t.reached[i] == (r["reached"] == 1)
+    assert np.isnan(t.acc[~seen]).all() and not t.reached[~seen].any() and (~seen).sum() == 2 * 3 * 1
+    assert t.acc is t.scores["auc"]
 
 
 def test_verdict_rules():

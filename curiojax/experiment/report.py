@@ -44,40 +44,55 @@ class Table:
 
     def __init__(self, path: Path, at: str, metric: str = "accuracy"):
         with open(path, newline="") as f:
-            rows = list(csv.DictReader(f))
-        if not rows:
+            reader = csv.reader(f)
+            header = next(reader, None)
+            cols = list(zip(*reader))   # column by column: a sweep of 100 orderings has 250,000 rows
+        if not header or not cols:
             raise ConfigError(f"{path} has no rows")
-        present = [m for m in METRICS if m in rows[0]]
+        col = dict(zip(header, cols))
+        present = [m for m in METRICS if m in col]
         if metric not in present:
             raise ConfigError(f"{path} has no column {metric} (it has {', '.join(present)}; a results folder "
                               "of an older version: rerun the sweep)")
-        key = lambda r: Cell(r["rule"], int(r["n_bootstrap"]), float(r["tau"]))
-        self.cells: list[Cell] = sorted({key(r) for r in rows}, key=_cell_order)
-        self.actions = sorted({int(r["action"]) for r in rows})
-        self.orderings = sorted({int(r["ordering"]) for r in rows})
-        self.at = sorted({int(r[at]) for r in rows})
-        ci = {c: i for i, c in enumerate(self.cells)}
-        ai = {a: i for i, a in enumerate(self.actions)}
-        oi = {o: i for i, o in enumerate(self.orderings)}
-        qi = {q: i for i, q in enumerate(self.at)}
+
+        cell = lambda t: Cell(*(f(v) for f, v in zip((str, int, float), t.split("\x1f"))))   # noqa: E731
+        keys = [f"{r}\x1f{b}\x1f{t}" for r, b, t in zip(col["rule"], col["n_bootstrap"], col["tau"])]
+        self.cells, ci = _distinct(keys, cell, _cell_order)
+        self.actions, ai = _distinct(col["action"], int)
+        self.orderings, oi = _distinct(col["ordering"], int)
+        self.at, qi = _distinct(col[at], int)
         shape = (len(self.cells), len(self.actions), len(self.orderings), len(self.at))
+        i = (ci, ai, oi, qi)
         self.scores = {m: np.full(shape, np.nan) for m in present}
         self.used, self.reached = np.full(shape, np.nan), np.zeros(shape, bool)
         self.violation = np.full(shape, np.nan)
-        for r in rows:
-            i = (ci[key(r)], ai[int(r["action"])], oi[int(r["ordering"])], qi[int(r[at])])
-            for m in present:
-                self.scores[m][i] = float(r[m]) if r[m] != "" else np.nan
-            self.reached[i] = r["reached"] == "1"
-            if "candidates_used" in r:
-                self.used[i] = float(r["candidates_used"])
-            if r.get("violation"):
-                self.violation[i] = float(r["violation"])
+        for m in present:
+            self.scores[m][i] = _numbers(col[m])
+        self.reached[i] = np.asarray(col["reached"]) == "1"
+        if "candidates_used" in col:
+            self.used[i] = _numbers(col["candidates_used"])
+        if "violation" in col:
+            self.violation[i] = _numbers(col["violation"])
         self.metric, self.metric_name, self.acc = metric, METRIC_NAMES[metric], self.scores[metric]
 
     def pooled(self) -> np.ndarray:
         """(C, O, Q): each ordering's accuracy averaged over the actions."""
         return self.acc.mean(axis=1)
+
+
+def _distinct(values, parse, key=None) -> tuple[list, np.ndarray]:
+    """A CSV column's distinct values, parsed and sorted (by key), and each row's index among them."""
+    text, inv = np.unique(np.asarray(values), return_inverse=True)
+    parsed = [parse(t) for t in text]
+    distinct = sorted(set(parsed), key=key)
+    where = {v: i for i, v in enumerate(distinct)}
+    return distinct, np.asarray([where[v] for v in parsed], np.intp)[inv.ravel()]
+
+
+def _numbers(values) -> np.ndarray:
+    """A CSV column as float64, NaN where empty."""
+    v = np.asarray(values)
+    return np.where(v == "", "nan", v).astype(np.float64)
 
 
 def _cell_order(c: Cell):
