@@ -6,6 +6,11 @@
 #   e2e:CONFIG:NAME[:ENGINE]      bench/e2e.py CONFIG on the compile cache /tmp/cc (the first run of a config
 #                                 is cold, a second warm), data with ENGINE (default c, the host's cores);
 #                                 $OUT/NAME.json, $OUT/NAME.log and the tables under $OUT/NAME/
+#   loops:CONFIG:NAME:O1,O2       bench/stream_loops.py on the dataset of the e2e step NAME (run first, same call
+#                                 or an earlier one on this warm machine), chunks of O1 and O2 orderings:
+#                                 $OUT/stream-loops-NAME.json
+#   warp                          installs Warp into /tmp/site from the parts staged in /tmp/stage (warp.so.xz.part00..03,
+#                                 rest.tar.xz, warp.so.xz.sha256, copied there from .warp/ over earlier calls)
 #   physics                       bench physics --engine mjx beside C on the same episodes (engine auto)
 #   learn                         bench learn --pool 3000 at the paper's shapes beside .baseline (3aafa25,
 #                                 from bench/device/prepare.sh; carry it in the same call: a warm machine
@@ -20,7 +25,7 @@ cd "$(dirname "$0")/../.."
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 cj() { python3 -c 'import sys; from curiojax.cli import main; sys.exit(main())' "$@"; }
 for step in "$@"; do
-  IFS=: read -r what config name engine <<< "$step"
+  IFS=: read -r what config name extra <<< "$step"
   date
   case "$what" in
     install)
@@ -28,10 +33,18 @@ for step in "$@"; do
       nvidia-smi -L; python3 -c 'import jax; print(jax.__version__, jax.devices())' ;;
     e2e)
       rm -rf "/tmp/out-$name" "/tmp/data-$name"
-      python3 bench/e2e.py "$config" --engine "${engine:-c}" --compile-cache /tmp/cc --no-warm --out "/tmp/out-$name" \
+      python3 bench/e2e.py "$config" --engine "${extra:-c}" --compile-cache /tmp/cc --no-warm --out "/tmp/out-$name" \
         --cache "/tmp/data-$name" --json "$OUT/$name.json" > "$OUT/$name.log" 2>&1; echo "e2e rc $?"
       grep -v ETA "$OUT/$name.log" | tail -6
       mkdir -p "$OUT/$name" && cp "/tmp/out-$name/results.csv" "/tmp/out-$name/curves.csv" "$OUT/$name/" ;;
+    warp)
+      cat /tmp/stage/warp.so.xz.part0[0-3] > /tmp/warp.so.xz && sha256sum -c /tmp/stage/warp.so.xz.sha256 || exit 1
+      tar -xJf /tmp/stage/rest.tar.xz -C /tmp/site && xz -dc /tmp/warp.so.xz > /tmp/site/warp/bin/warp.so || exit 1
+      python3 -c 'import warp; warp.init(); print("warp", warp.__version__)' 2>&1 | tail -2 ;;
+    loops)
+      timeout 590 python3 bench/stream_loops.py --dataset /tmp/data-"$name"/*.npz --config "$config" --orderings ${extra//,/ } \
+        --json "$OUT/stream-loops-$name.json" > "$OUT/stream-loops-$name.log" 2>&1; echo "loops rc $?"
+      tail -4 "$OUT/stream-loops-$name.log" ;;
     physics)
       CURIOJAX_COMPILE_CACHE=/tmp/cc cj bench physics --engine mjx --batches 4096 --tag gpu-agree --out-dir "$OUT" \
         > "$OUT/physics-agree.log" 2>&1; echo "physics rc $?"; tail -12 "$OUT/physics-agree.log" ;;

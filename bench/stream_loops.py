@@ -1,0 +1,139 @@
+"""Where the online stream's time goes: its while loops counted, and its time at several numbers of
+orderings (issue 33: the learnable world's 100 orderings on one GPU).
+
+    python bench/stream_loops.py [--dataset FILE.npz] [--config sweeps/learnable100.toml]
+        [--orderings 10 50] [--actions 0 1 2 3 4 5 6] [--repeat 2] [--json FILE]
+
+For each --orderings O, one chunk of O orderings (R = O x actions x distinct cells runs side by side on an
+accelerator, as `run_grid` runs a chunk): `grid.select` and `grid.start` once, then `grid.run_streams`
+compiled and timed warm (the median of --repeat), then compiled again with every while loop of
+`learning.stream` counted: each loop's runs and iterations by its site (function:line), one
+`jax.debug.callback` per run of a loop (that run's time is not reported). With two or more O, the warm
+seconds against R give what a labelling costs per run (the slots read) beside what it costs at any R (the
+launches). Without --dataset: synthetic data at the paper's shapes (`benchmarks.learn.synthetic`).
+Writes results/bench/stream-loops-<config name>-<platform>.json.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import functools
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from curiojax.benchmarks.learn import synthetic
+from curiojax.data.file import LearnData, load_dataset
+from curiojax.experiment import config
+from curiojax.infra import xla
+from curiojax.infra.io import device_info, write_text_atomic
+from curiojax.learning import grid, learner
+from curiojax.learning.scaling import pool_stats
+
+
+def _jit(stage):
+    return jax.jit(stage, static_argnames="cfg", compiler_options=xla.SAME_SUMS)
+
+
+def counted(f, *args):
+    """f(*args) traced with every jax.lax.while_loop counted: {site: {"runs", "iterations"}}."""
+    counts = collections.defaultdict(lambda: [0, 0])
+    plain = jax.lax.while_loop
+
+    def record(site, n):
+        counts[site][0] += 1
+        counts[site][1] += int(n)
+
+    def while_loop(cond, body, init):
+        caller = sys._getframe(1)
+        site = f"{caller.f_code.co_name}:{caller.f_lineno}"
+        out, n = plain(lambda c: cond(c[0]), lambda c: (body(c[0]), c[1] + 1), (init, jnp.int32(0)))
+        jax.debug.callback(functools.partial(record, site), n)
+        return out
+
+    jax.clear_caches()   # or a new jit of the same function reuses the plain trace
+    jax.lax.while_loop = while_loop
+    try:
+        jax.block_until_ready(_jit(f)(*args))
+        jax.effects_barrier()
+    finally:
+        jax.lax.while_loop = plain
+        jax.clear_caches()
+    return {k: dict(runs=v[0], iterations=v[1]) for k, v in sorted(counts.items())}
+
+
+def one(data: LearnData, sweep, orderings: int, repeat: int) -> dict:
+    """The stream of one chunk of `orderings` orderings: times, loop counts, sizes."""
+    cfg = sweep.learn.grid(int(data.X_train.shape[1]))
+    cfg = dataclasses.replace(cfg, orderings=orderings, orderings_per_chunk=orderings)
+    key = jax.random.key(sweep.learn.seed)
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(orderings))
+    stats = jax.jit(pool_stats, static_argnames="scaling")(data.X_train, cfg.scaling)
+    sel = jax.block_until_ready(_jit(grid.select)(data, stats, cfg, keys))
+    st = jax.block_until_ready(_jit(grid.start)(data, cfg, sel))
+    run = _jit(grid.run_streams)
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(run(cfg, sel, st))
+    first = time.perf_counter() - t0
+    warm = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        res = jax.block_until_ready(run(cfg, sel, st))
+        warm.append(time.perf_counter() - t0)
+    loops = counted(grid.run_streams, cfg, sel, st)
+    R, L = (int(x) for x in res.snapshots.shape[::2])
+    m = int(res.final.Z.shape[-1])
+    return dict(orderings=orderings, runs=R, slots=L, m=m, first_s=first, warm_s=statistics.median(warm),
+                warm_all_s=warm, labelled=int(res.interactions.sum()), read=int(res.candidates.sum()),
+                slot_bytes_per_run=4 * L * (m + L), loops=loops)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dataset", help="a dataset npz (default: synthetic data at the paper's shapes)")
+    ap.add_argument("--config", default="sweeps/learnable100.toml", help="the sweep file whose [learn] sets the cells")
+    ap.add_argument("--orderings", type=int, nargs="+", default=[10, 50])
+    ap.add_argument("--actions", type=int, nargs="+", default=list(range(7)))
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--shape", type=int, nargs=3, default=(3000, 2000, 35_100), metavar=("N", "N_TEST", "D"),
+                    help="the synthetic data's pool, test set and features")
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    sweep = config.load(args.config)
+    if args.dataset:
+        data = load_dataset(args.dataset).learn_data()
+    else:
+        data = LearnData.create(*synthetic(*args.shape, max(args.actions) + 1))
+    idx = jnp.asarray(args.actions)
+    data = LearnData(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx])
+    rows = []
+    for o in args.orderings:
+        rows.append(one(data, sweep, o, args.repeat))
+        r = rows[-1]
+        print(f"{o} orderings, R = {r['runs']}: {r['warm_s']:.2f} s warm ({r['first_s']:.1f} s first); "
+              + ", ".join(f"{k} {v['iterations']}" for k, v in r["loops"].items()), file=sys.stderr)
+    fit = None
+    if len(rows) > 1:   # warm seconds = a + b R: b what a run adds, a what any R pays
+        b, a = np.polyfit([r["runs"] for r in rows], [r["warm_s"] for r in rows], 1)
+        fit = dict(seconds_at_any_R=float(a), seconds_per_run=float(b))
+    info = device_info()
+    path = Path(args.json or f"results/bench/stream-loops-{sweep.name}-{info['platform']}.json")
+    out = dict(benchmark="stream-loops", config=args.config, dataset=args.dataset or f"synthetic {tuple(args.shape)}",
+               device=info, actions=args.actions, svm=dataclasses.asdict(sweep.learn.svm()),
+               slots=learner.slots_for(sweep.learn.grid(int(data.X_train.shape[1])).score_at,
+                                       max(c.n_bootstrap for c in sweep.learn.cells), int(data.X_train.shape[0])),
+               chunks=rows, fit=fit)
+    write_text_atomic(path, json.dumps(out, indent=1) + "\n")
+    print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
