@@ -8,7 +8,8 @@ For each --orderings O, one chunk of O orderings (R = O x actions x distinct cel
 accelerator, as `run_grid` runs a chunk): `grid.select` and `grid.start` once, then `grid.run_streams`
 compiled and timed warm (the median of --repeat), then compiled again with every while loop of
 `learning.stream` counted: each loop's runs and iterations by its site (function:line), one
-`jax.debug.callback` per run of a loop (that run's time is not reported). With two or more O, the warm
+`jax.debug.callback` per run of a loop (that run's time is not reported), and after every labelling the
+runs still learning (what a labelling reads for runs that are done). With two or more O, the warm
 seconds against R give what a labelling costs per run (the slots read) beside what it costs at any R (the
 launches). Without --dataset: synthetic data at the paper's shapes (`benchmarks.learn.synthetic`).
 Writes results/bench/stream-loops-<config name>-<platform>.json.
@@ -34,7 +35,7 @@ from curiojax.data.file import LearnData, load_dataset
 from curiojax.experiment import config
 from curiojax.infra import xla
 from curiojax.infra.io import device_info, write_text_atomic
-from curiojax.learning import grid, learner
+from curiojax.learning import grid, learner, stream
 from curiojax.learning.scaling import pool_stats
 
 
@@ -43,18 +44,30 @@ def _jit(stage):
 
 
 def counted(f, *args):
-    """f(*args) traced with every jax.lax.while_loop counted: {site: {"runs", "iterations"}}."""
+    """f(*args) traced with every jax.lax.while_loop counted: ({site: {"runs", "iterations"}}, the runs
+    still learning after each labelling, in order, where the runs went through one stream, else [])."""
     counts = collections.defaultdict(lambda: [0, 0])
+    live = []
     plain = jax.lax.while_loop
 
     def record(site, n):
         counts[site][0] += 1
         counts[site][1] += int(n)
 
+    def labelled(i, n):
+        live.append((int(i), int(n)))
+
     def while_loop(cond, body, init):
         caller = sys._getframe(1)
         site = f"{caller.f_code.co_name}:{caller.f_lineno}"
-        out, n = plain(lambda c: cond(c[0]), lambda c: (body(c[0]), c[1] + 1), (init, jnp.int32(0)))
+
+        def counting(c):
+            new = body(c[0])
+            if isinstance(new, stream._Learning):   # the labellings: how many runs are still learning
+                jax.debug.callback(labelled, c[1], jnp.sum(~new.reading.done))
+            return new, c[1] + 1
+
+        out, n = plain(lambda c: cond(c[0]), counting, (init, jnp.int32(0)))
         jax.debug.callback(functools.partial(record, site), n)
         return out
 
@@ -66,7 +79,10 @@ def counted(f, *args):
     finally:
         jax.lax.while_loop = plain
         jax.clear_caches()
-    return {k: dict(runs=v[0], iterations=v[1]) for k, v in sorted(counts.items())}
+    streams = sum(v[0] for k, v in counts.items() if k.startswith("stream:"))
+    # with one stream (an accelerator's layout) its labellings in order; a CPU's several streams: none
+    return {k: dict(runs=v[0], iterations=v[1]) for k, v in sorted(counts.items())}, \
+        [n for _, n in sorted(live)] if streams == 1 else []
 
 
 def one(data: LearnData, sweep, orderings: int, repeat: int) -> dict:
@@ -87,12 +103,14 @@ def one(data: LearnData, sweep, orderings: int, repeat: int) -> dict:
         t0 = time.perf_counter()
         res = jax.block_until_ready(run(cfg, sel, st))
         warm.append(time.perf_counter() - t0)
-    loops = counted(grid.run_streams, cfg, sel, st)
+    loops, live = counted(grid.run_streams, cfg, sel, st)
     R, L = (int(x) for x in res.snapshots.shape[::2])
     m = int(res.final.Z.shape[-1])
     return dict(orderings=orderings, runs=R, slots=L, m=m, first_s=first, warm_s=statistics.median(warm),
                 warm_all_s=warm, labelled=int(res.interactions.sum()), read=int(res.candidates.sum()),
-                slot_bytes_per_run=4 * L * (m + L), loops=loops)
+                slot_bytes_per_run=4 * L * (m + L), loops=loops, labellings=len(live),
+                live_mean=float(np.mean(live)) if live else None,
+                live_at_tenths=[live[int(f * (len(live) - 1))] for f in np.linspace(0, 1, 11)] if live else None)
 
 
 def main() -> int:
