@@ -25,18 +25,11 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from curiojax.benchmarks.learn import synthetic
-from curiojax.data.file import LearnData, load_dataset
+from curiojax.benchmarks.learn import same_sums, stage_data
 from curiojax.experiment import config
-from curiojax.infra import xla
 from curiojax.infra.io import device_info, write_text_atomic
 from curiojax.learning import grid
 from curiojax.learning.scaling import pool_stats
-
-
-def same_sums(stage):
-    """A grid stage jitted on its own, compiled as the grid is (`xla.SAME_SUMS`)."""
-    return jax.jit(stage, static_argnames="cfg", compiler_options=xla.SAME_SUMS)
 
 
 def _timed(f, *args, repeat: int) -> tuple[float, float, object]:
@@ -64,12 +57,7 @@ def main() -> int:
     ap.add_argument("--json")
     args = ap.parse_args()
     sweep = config.load(args.config)
-    if args.dataset:
-        data = load_dataset(args.dataset).learn_data()
-    else:
-        data = LearnData.create(*synthetic(*args.shape, max(args.actions) + 1))
-    idx = jnp.asarray(args.actions)
-    data = LearnData(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx])
+    data = stage_data(args.dataset, args.shape, args.actions)
     cfg = sweep.learn.grid(int(data.X_train.shape[1]))
     cfg = dataclasses.replace(cfg, orderings=args.orderings, orderings_per_chunk=args.orderings)
     key = jax.random.key(sweep.learn.seed)

@@ -30,17 +30,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from curiojax.benchmarks.learn import synthetic
-from curiojax.data.file import LearnData, load_dataset
+from curiojax.benchmarks.learn import same_sums, stage_data
 from curiojax.experiment import config
-from curiojax.infra import xla
 from curiojax.infra.io import device_info, write_text_atomic
 from curiojax.learning import grid, learner, stream
 from curiojax.learning.scaling import pool_stats
-
-
-def _jit(stage):
-    return jax.jit(stage, static_argnames="cfg", compiler_options=xla.SAME_SUMS)
 
 
 def counted(f, *args):
@@ -74,7 +68,7 @@ def counted(f, *args):
     jax.clear_caches()   # or a new jit of the same function reuses the plain trace
     jax.lax.while_loop = while_loop
     try:
-        jax.block_until_ready(_jit(f)(*args))
+        jax.block_until_ready(same_sums(f)(*args))
         jax.effects_barrier()
     finally:
         jax.lax.while_loop = plain
@@ -85,16 +79,16 @@ def counted(f, *args):
         [n for _, n in sorted(live)] if streams == 1 else []
 
 
-def one(data: LearnData, sweep, orderings: int, repeat: int) -> dict:
+def one(data, sweep, orderings: int, repeat: int) -> dict:
     """The stream of one chunk of `orderings` orderings: times, loop counts, sizes."""
     cfg = sweep.learn.grid(int(data.X_train.shape[1]))
     cfg = dataclasses.replace(cfg, orderings=orderings, orderings_per_chunk=orderings)
     key = jax.random.key(sweep.learn.seed)
     keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(orderings))
     stats = jax.jit(pool_stats, static_argnames="scaling")(data.X_train, cfg.scaling)
-    sel = jax.block_until_ready(_jit(grid.select)(data, stats, cfg, keys))
-    st = jax.block_until_ready(_jit(grid.start)(data, cfg, sel))
-    run = _jit(grid.run_streams)
+    sel = jax.block_until_ready(same_sums(grid.select)(data, stats, cfg, keys))
+    st = jax.block_until_ready(same_sums(grid.start)(data, cfg, sel))
+    run = same_sums(grid.run_streams)
     t0 = time.perf_counter()
     res = jax.block_until_ready(run(cfg, sel, st))
     first = time.perf_counter() - t0
@@ -125,12 +119,7 @@ def main() -> int:
     ap.add_argument("--json")
     args = ap.parse_args()
     sweep = config.load(args.config)
-    if args.dataset:
-        data = load_dataset(args.dataset).learn_data()
-    else:
-        data = LearnData.create(*synthetic(*args.shape, max(args.actions) + 1))
-    idx = jnp.asarray(args.actions)
-    data = LearnData(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx])
+    data = stage_data(args.dataset, args.shape, args.actions)
     rows = []
     for o in args.orderings:
         rows.append(one(data, sweep, o, args.repeat))

@@ -20,7 +20,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from curiojax.data.file import LearnData
+from curiojax.data.file import LearnData, load_dataset
+from curiojax.infra import xla
 from curiojax.infra.io import device_info, write_text_atomic
 from curiojax.learning.grid import run_grid
 from curiojax.learning.grid_config import GridConfig, PAPER_CELLS
@@ -39,6 +40,22 @@ def synthetic(n_pool: int, n_test: int, n_features: int, n_actions: int, seed: i
     cols = rng.choice(n_features, size=(n_actions, 20), replace=False)
     y = np.stack([(X[:, c].sum(1) + 2.0 * rng.normal(size=len(X)) > 0) for c in cols]).astype(np.int32)
     return X[:n_pool], y[:, :n_pool], X[n_pool:], y[:, n_pool:]
+
+
+def stage_data(dataset: str | None, shape: tuple[int, int, int], actions: list[int]) -> LearnData:
+    """The data of the grid's stage benchmarks (bench/grid_stages.py, bench/stream_loops.py): a dataset
+    npz, else `synthetic` data of shape (pool, test, features); the labels of `actions` only."""
+    if dataset:
+        data = load_dataset(dataset).learn_data()
+    else:
+        data = LearnData.create(*synthetic(*shape, max(actions) + 1))
+    idx = np.asarray(actions)
+    return LearnData(data.X_train, data.y_train[idx], data.X_test, data.y_test[idx])
+
+
+def same_sums(stage):
+    """A grid stage jitted on its own, compiled as the grid is (`xla.SAME_SUMS`)."""
+    return jax.jit(stage, static_argnames="cfg", compiler_options=xla.SAME_SUMS)
 
 
 def time_jax(data: LearnData, cfg: GridConfig) -> dict:
