@@ -11,7 +11,8 @@
 #                                 $OUT/stream-loops-NAME.json
 #   warp                          installs Warp into /tmp/site from the parts staged in /tmp/stage (warp.so.xz.part00..03,
 #                                 rest.tar.xz, warp.so.xz.sha256, copied there from .warp/ over earlier calls)
-#   physics                       bench physics --engine mjx beside C on the same episodes (engine auto)
+#   physics[:::E1,E2]             bench physics --engine mjx (or E1 E2, e.g. warp,mjx) beside C on the same
+#                                 episodes (what engine auto weighs): $OUT/physics-gpu-agree.json
 #   learn                         bench learn --pool 3000 at the paper's shapes beside .baseline (3aafa25,
 #                                 from bench/device/prepare.sh; carry it in the same call: a warm machine
 #                                 does not keep it; its estimate, 29.7 GB, needs --max-gb above the default
@@ -46,7 +47,7 @@ for step in "$@"; do
         --json "$OUT/stream-loops-$name.json" > "$OUT/stream-loops-$name.log" 2>&1; echo "loops rc $?"
       tail -4 "$OUT/stream-loops-$name.log" ;;
     physics)
-      CURIOJAX_COMPILE_CACHE=/tmp/cc cj bench physics --engine mjx --batches 4096 --tag gpu-agree --out-dir "$OUT" \
+      CURIOJAX_COMPILE_CACHE=/tmp/cc cj bench physics --engine $(e=${extra:-mjx}; echo ${e//,/ }) --batches 4096 --tag gpu-agree --out-dir "$OUT" \
         > "$OUT/physics-agree.log" 2>&1; echo "physics rc $?"; tail -12 "$OUT/physics-agree.log" ;;
     learn)
       CURIOJAX_COMPILE_CACHE=/tmp/cc cj bench learn --pool 3000 --features 35100 --n-select 2500 --n-test 2000 \
