@@ -11,7 +11,9 @@ compiled and timed warm (the median of --repeat), then compiled again with every
 `jax.debug.callback` per run of a loop (that run's time is not reported), and after every labelling the
 runs still learning (what a labelling reads for runs that are done). With two or more O, the warm
 seconds against R give what a labelling costs per run (the slots read) beside what it costs at any R (the
-launches). Without --dataset: synthetic data at the paper's shapes (`benchmarks.learn.synthetic`).
+launches). --trace: one more warm call of the first chunk size under `jax.profiler`, the device's
+lines summed (kernels and XLA ops by seconds, busy against wall seconds: how launch-bound the stream is).
+Without --dataset: synthetic data at the paper's shapes (`benchmarks.learn.synthetic`).
 Writes results/bench/stream-loops-<config name>-<platform>.json.
 """
 from __future__ import annotations
@@ -21,8 +23,10 @@ import collections
 import dataclasses
 import functools
 import json
+import shutil
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -79,7 +83,41 @@ def counted(f, *args):
         [n for _, n in sorted(live)] if streams == 1 else []
 
 
-def one(data, sweep, orderings: int, repeat: int) -> dict:
+def device_time(f, *args, top: int = 15, plane: str = "/device:") -> dict:
+    """One call of f(*args) (compiled already) under the profiler, its device planes summed: per line
+    (a GPU's streams, its XLA ops) the events, their seconds and the `top` names by seconds; the busy
+    seconds (the union of the line's events) against the call's wall seconds. Empty without a device plane."""
+    folder = tempfile.mkdtemp(prefix="stream-trace-")
+    jax.profiler.start_trace(folder)
+    t0 = time.perf_counter()
+    jax.block_until_ready(f(*args))
+    wall = time.perf_counter() - t0
+    jax.profiler.stop_trace()
+    lines = {}
+    for path in Path(folder).rglob("*.xplane.pb"):
+        for xplane in jax.profiler.ProfileData.from_file(str(path)).planes:
+            if not xplane.name.startswith(plane):
+                continue
+            for line in xplane.lines:
+                spans = sorted((e.start_ns, e.start_ns + e.duration_ns, e.name) for e in line.events)
+                if not spans:
+                    continue
+                by_name = collections.defaultdict(lambda: [0, 0.0])
+                busy, end = 0.0, -np.inf
+                for a, b, name in spans:
+                    by_name[name][0] += 1
+                    by_name[name][1] += (b - a) * 1e-9
+                    busy += max(0.0, b - max(a, end)) * 1e-9
+                    end = max(end, b)
+                names = sorted(by_name.items(), key=lambda kv: -kv[1][1])[:top]
+                lines[f"{xplane.name} {line.name}"] = dict(
+                    events=len(spans), seconds=sum(v[1] for v in by_name.values()), busy_s=busy,
+                    top=[dict(name=k[:120], calls=v[0], seconds=v[1]) for k, v in names])
+    shutil.rmtree(folder, ignore_errors=True)
+    return dict(wall_s=wall, lines=lines)
+
+
+def one(data, sweep, orderings: int, repeat: int, trace: bool = False) -> dict:
     """The stream of one chunk of `orderings` orderings: times, loop counts, sizes."""
     cfg = sweep.learn.grid(int(data.X_train.shape[1]))
     cfg = dataclasses.replace(cfg, orderings=orderings, orderings_per_chunk=orderings)
@@ -97,6 +135,7 @@ def one(data, sweep, orderings: int, repeat: int) -> dict:
         t0 = time.perf_counter()
         res = jax.block_until_ready(run(cfg, sel, st))
         warm.append(time.perf_counter() - t0)
+    profile = device_time(run, cfg, sel, st) if trace else None
     loops, live = counted(grid.run_streams, cfg, sel, st)
     R, L = (int(x) for x in res.snapshots.shape[::2])
     m = int(res.final.Z.shape[-1])
@@ -104,7 +143,8 @@ def one(data, sweep, orderings: int, repeat: int) -> dict:
                 warm_all_s=warm, labelled=int(res.interactions.sum()), read=int(res.candidates.sum()),
                 slot_bytes_per_run=4 * L * (m + L), loops=loops, labellings=len(live),
                 live_mean=float(np.mean(live)) if live else None,
-                live_at_tenths=[live[int(f * (len(live) - 1))] for f in np.linspace(0, 1, 11)] if live else None)
+                live_at_tenths=[live[int(f * (len(live) - 1))] for f in np.linspace(0, 1, 11)] if live else None,
+                profile=profile)
 
 
 def main() -> int:
@@ -114,6 +154,7 @@ def main() -> int:
     ap.add_argument("--orderings", type=int, nargs="+", default=[10, 50])
     ap.add_argument("--actions", type=int, nargs="+", default=list(range(7)))
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--trace", action="store_true", help="profile one more warm call of the first chunk size")
     ap.add_argument("--shape", type=int, nargs=3, default=(3000, 2000, 35_100), metavar=("N", "N_TEST", "D"),
                     help="the synthetic data's pool, test set and features")
     ap.add_argument("--json")
@@ -122,7 +163,7 @@ def main() -> int:
     data = stage_data(args.dataset, args.shape, args.actions)
     rows = []
     for o in args.orderings:
-        rows.append(one(data, sweep, o, args.repeat))
+        rows.append(one(data, sweep, o, args.repeat, trace=args.trace and o == args.orderings[0]))
         r = rows[-1]
         print(f"{o} orderings, R = {r['runs']}: {r['warm_s']:.2f} s warm ({r['first_s']:.1f} s first); "
               + ", ".join(f"{k} {v['iterations']}" for k, v in r["loops"].items()), file=sys.stderr)

@@ -43,7 +43,7 @@ for step in "$@"; do
       tar -xJf /tmp/stage/rest.tar.xz -C /tmp/site && xz -dc /tmp/warp.so.xz > /tmp/site/warp/bin/warp.so || exit 1
       python3 -c 'import warp; warp.init(); print("warp", warp.__version__)' 2>&1 | tail -2 ;;
     loops)
-      timeout 590 python3 bench/stream_loops.py --dataset /tmp/data-"$name"/*.npz --config "$config" --orderings ${extra//,/ } \
+      timeout 590 python3 bench/stream_loops.py --dataset /tmp/data-"$name"/*.npz --config "$config" --orderings ${extra//,/ } --trace \
         --json "$OUT/stream-loops-$name.json" > "$OUT/stream-loops-$name.log" 2>&1; echo "loops rc $?"
       tail -4 "$OUT/stream-loops-$name.log" ;;
     physics)
