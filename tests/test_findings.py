@@ -76,6 +76,19 @@ def test_table_reads_a_results_file_row_by_row(tmp_path):
     assert t.acc is t.scores["auc"]
 
 
+def test_a_cut_results_file_is_one_line_exit_2(tmp_path, capsys):
+    """A results.csv whose row lost fields (a copy cut short): `curiojax report` names the file and the
+    line, exit 2, and writes nothing."""
+    from curiojax import cli
+    row = ["0", "0", "curious", "0.5", "10", "100", "0.8", "0.8", "0.9", "0.001", "120", "1"]
+    (tmp_path / "results.csv").write_text(",".join(RESULT_COLUMNS) + "\n" + ",".join(row) + "\n"
+                                          + ",".join(row[:7]) + "\n")
+    assert cli.main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "results.csv line 3 has 7 fields" in err[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.csv"]
+
+
 def test_verdict_rules():
     up = np.linspace(0.02, 0.06, 10)
     assert findings.verdict(up, "better")["verdict"] == findings.HOLDS

@@ -46,9 +46,13 @@ class Table:
         with open(path, newline="") as f:
             reader = csv.reader(f)
             header = next(reader, None)
-            cols = list(zip(*reader))   # column by column: a sweep of 100 orderings has 250,000 rows
-        if not header or not cols:
+            rows = list(reader)
+        if not header or not rows:
             raise ConfigError(f"{path} has no rows")
+        short = next((i for i, r in enumerate(rows) if len(r) != len(header)), None)
+        if short is not None:
+            raise ConfigError(f"{path} line {short + 2} has {len(rows[short])} fields, the header {len(header)}")
+        cols = list(zip(*rows))   # column by column: a sweep of 100 orderings has 250,000 rows
         col = dict(zip(header, cols))
         present = [m for m in METRICS if m in col]
         if metric not in present:
