@@ -33,7 +33,8 @@ def test_median_interval_is_the_median_of_the_resamples():
     for n, ties in ((1, False), (2, False), (7, True), (40, False), (100, True), (101, False)):
         d = np.round(rng.normal(size=n), 1) if ties else rng.normal(size=n)
         for seed in (None, 5):
-            draws = np.random.default_rng(findings.SEED if seed is None else seed).integers(0, n, (findings.BOOTSTRAP, n))
+            gen = np.random.default_rng(findings.SEED if seed is None else seed)
+            draws = gen.integers(0, n, (findings.BOOTSTRAP, n))
             lo, hi = np.percentile(np.median(d[draws], axis=1), [2.5, 97.5])
             got = findings.median_interval(d, None if seed is None else np.random.default_rng(seed))
             assert got == (float(np.median(d)), float(lo), float(hi)), (n, ties, seed)
@@ -77,8 +78,8 @@ def test_table_reads_a_results_file_row_by_row(tmp_path):
 
 
 def test_a_cut_results_file_is_one_line_exit_2(tmp_path, capsys):
-    """A results.csv whose row lost fields (a copy cut short): `curiojax report` names the file and the
-    line, exit 2, and writes nothing."""
+    """A results.csv whose row lost fields (a copy cut short), or a score that is not a number: `curiojax
+    report` says where in one line, exit 2, and writes nothing."""
     from curiojax import cli
     row = ["0", "0", "curious", "0.5", "10", "100", "0.8", "0.8", "0.9", "0.001", "120", "1"]
     (tmp_path / "results.csv").write_text(",".join(RESULT_COLUMNS) + "\n" + ",".join(row) + "\n"
@@ -87,6 +88,11 @@ def test_a_cut_results_file_is_one_line_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "results.csv line 3 has 7 fields" in err[0], err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results.csv"]
+    bad = row[:6] + ["high"] + row[7:]
+    (tmp_path / "results.csv").write_text(",".join(RESULT_COLUMNS) + "\n" + ",".join(bad) + "\n")
+    assert cli.main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "column accuracy holds a value that is not a number" in err[0], err
 
 
 def test_verdict_rules():

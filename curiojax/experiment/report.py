@@ -71,12 +71,12 @@ class Table:
         self.used, self.reached = np.full(shape, np.nan), np.zeros(shape, bool)
         self.violation = np.full(shape, np.nan)
         for m in present:
-            self.scores[m][i] = _numbers(col[m])
+            self.scores[m][i] = _numbers(col[m], path, m)
         self.reached[i] = np.asarray(col["reached"]) == "1"
         if "candidates_used" in col:
-            self.used[i] = _numbers(col["candidates_used"])
+            self.used[i] = _numbers(col["candidates_used"], path, "candidates_used")
         if "violation" in col:
-            self.violation[i] = _numbers(col["violation"])
+            self.violation[i] = _numbers(col["violation"], path, "violation")
         self.metric, self.metric_name, self.acc = metric, METRIC_NAMES[metric], self.scores[metric]
 
     def pooled(self) -> np.ndarray:
@@ -93,10 +93,13 @@ def _distinct(values, parse, key=None) -> tuple[list, np.ndarray]:
     return distinct, np.asarray([where[v] for v in parsed], np.intp)[inv.ravel()]
 
 
-def _numbers(values) -> np.ndarray:
+def _numbers(values, path: Path, name: str) -> np.ndarray:
     """A CSV column as float64, NaN where empty."""
     v = np.asarray(values)
-    return np.where(v == "", "nan", v).astype(np.float64)
+    try:
+        return np.where(v == "", "nan", v).astype(np.float64)
+    except ValueError:
+        raise ConfigError(f"{path} column {name} holds a value that is not a number") from None
 
 
 def _cell_order(c: Cell):
