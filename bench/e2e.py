@@ -42,7 +42,8 @@ from curiojax.experiment.ceiling import batch_ceiling  # noqa: E402
 from curiojax.experiment.prepare import data_config  # noqa: E402
 from curiojax.infra import compile_cache  # noqa: E402
 from curiojax.infra.io import device_info, peak_rss_gib, write_text_atomic  # noqa: E402
-from curiojax.learning.grid import run_grid  # noqa: E402
+from curiojax.infra.memory import device_memory  # noqa: E402
+from curiojax.learning.grid import bytes_per_ordering, orderings_per_chunk, run_grid  # noqa: E402
 
 TARGET_S = 60.0  # the target: the whole paper, data included, on one H100
 
@@ -148,6 +149,8 @@ def main() -> int:
                                            jax.random.key(learn.seed)))
         grid_warm = time.perf_counter() - t0
     grid_first = sum(v for k, v in parts.items() if k != "ceiling")
+    chunk = gcfg.orderings_per_chunk or orderings_per_chunk(sweep._action_data(data, actions[:size]), gcfg,
+                                                            len(jax.devices()))
     ceiling_first = parts.get("ceiling")
     if learn.ceiling and not args.no_warm:
         t0 = time.perf_counter()
@@ -165,7 +168,10 @@ def main() -> int:
               "data": {"train": int(data.X_train.shape[0]), "test": int(data.X_test.shape[0]),
                        "features": int(data.X_train.shape[1]), "actions": int(data.y_train.shape[0]),
                        "engine": dcfg.engine, "batch": batches.get("batch"), "config_hash": config_hash(dcfg)},
-              "grid": {"cells": len(gcfg.cells), "orderings": gcfg.orderings, "m": gcfg.n_select},
+              "grid": {"cells": len(gcfg.cells), "orderings": gcfg.orderings, "m": gcfg.n_select,
+                       "orderings_per_chunk": chunk, "estimate_gib": chunk * bytes_per_ordering(
+                           sweep._action_data(data, actions[:size]), gcfg) / 2**30},
+              "device_memory_gib": device_memory(),
               "wall_s": {"imports": t_imports, "data": t_data, "sweep": t_sweep, "report": t_report,
                          "total": total},
               "peak_rss_gib": {**rss, "note": "the process's peak resident memory (ru_maxrss) by the end of "

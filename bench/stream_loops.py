@@ -6,7 +6,8 @@ orderings (issue 33: the learnable world's 100 orderings on one GPU).
 
 For each --orderings O, one chunk of O orderings (R = O x actions x distinct cells runs side by side on an
 accelerator, as `run_grid` runs a chunk): `grid.select` and `grid.start` once, then `grid.run_streams`
-compiled and timed warm (the median of --repeat), then compiled again with every while loop of
+compiled (its compiled memory beside `grid.bytes_per_ordering`'s estimate, which sizes the chunks) and
+timed warm (the median of --repeat), then compiled again with every while loop of
 `learning.stream` counted: each loop's runs and iterations by its site (function:line), one
 `jax.debug.callback` per run of a loop (that run's time is not reported), and after every labelling the
 runs still learning (what a labelling reads for runs that are done). With two or more O, the warm
@@ -37,6 +38,7 @@ import numpy as np
 from curiojax.benchmarks.learn import same_sums, stage_data
 from curiojax.experiment import config
 from curiojax.infra.io import device_info, write_text_atomic
+from curiojax.infra.memory import device_memory
 from curiojax.learning import grid, learner, stream
 from curiojax.learning.scaling import pool_stats
 
@@ -126,20 +128,30 @@ def one(data, sweep, orderings: int, repeat: int, trace: bool = False) -> dict:
     stats = jax.jit(pool_stats, static_argnames="scaling")(data.X_train, cfg.scaling)
     sel = jax.block_until_ready(same_sums(grid.select)(data, stats, cfg, keys))
     st = jax.block_until_ready(same_sums(grid.start)(data, cfg, sel))
-    run = same_sums(grid.run_streams)
     t0 = time.perf_counter()
-    res = jax.block_until_ready(run(cfg, sel, st))
+    run = same_sums(grid.run_streams).lower(cfg, sel, st).compile()
+    compile_s = time.perf_counter() - t0
+    memory = run.memory_analysis()
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(run(sel, st))
     first = time.perf_counter() - t0
     warm = []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        res = jax.block_until_ready(run(cfg, sel, st))
+        res = jax.block_until_ready(run(sel, st))
         warm.append(time.perf_counter() - t0)
-    profile = device_time(run, cfg, sel, st) if trace else None
+    profile = device_time(run, sel, st) if trace else None
     loops, live = counted(grid.run_streams, cfg, sel, st)
     R, L = (int(x) for x in res.snapshots.shape[::2])
     m = int(res.final.Z.shape[-1])
-    return dict(orderings=orderings, runs=R, slots=L, m=m, first_s=first, warm_s=statistics.median(warm),
+    gib = lambda b: None if b is None else b / 2**30   # noqa: E731
+    return dict(orderings=orderings, runs=R, slots=L, m=m, compile_s=compile_s, first_s=first,
+                warm_s=statistics.median(warm),
+                memory_gib=dict(temp=gib(getattr(memory, "temp_size_in_bytes", None)),
+                                arguments=gib(getattr(memory, "argument_size_in_bytes", None)),
+                                outputs=gib(getattr(memory, "output_size_in_bytes", None)),
+                                estimate=gib(orderings * grid.bytes_per_ordering(data, cfg)),
+                                device=device_memory()),
                 warm_all_s=warm, labelled=int(res.interactions.sum()), read=int(res.candidates.sum()),
                 slot_bytes_per_run=4 * L * (m + L), loops=loops, labellings=len(live),
                 live_mean=float(np.mean(live)) if live else None,

@@ -9,6 +9,8 @@
 #   loops:CONFIG:NAME:O1,O2       bench/stream_loops.py on the dataset of the e2e step NAME (run first, same call
 #                                 or an earlier one on this warm machine), chunks of O1 and O2 orderings:
 #                                 $OUT/stream-loops-NAME.json
+#   memory:CONFIG::O1,O2,...      bench/grid_memory.py: the grid's compiled memory at chunks of O1, O2, ... orderings
+#                                 against bytes_per_ordering's estimate (compiles only): $OUT/grid-memory-gpu.json
 #   warp                          installs Warp into /tmp/site from the parts staged in /tmp/stage (warp.so.xz.part00..03,
 #                                 rest.tar.xz, warp.so.xz.sha256, copied there from .warp/ over earlier calls)
 #   physics[:::E1,E2]             bench physics --engine mjx (or E1 E2, e.g. warp,mjx) beside C on the same
@@ -38,6 +40,9 @@ for step in "$@"; do
         --cache "/tmp/data-$name" --json "$OUT/$name.json" > "$OUT/$name.log" 2>&1; echo "e2e rc $?"
       grep -v ETA "$OUT/$name.log" | tail -6
       mkdir -p "$OUT/$name" && cp "/tmp/out-$name/results.csv" "/tmp/out-$name/curves.csv" "$OUT/$name/" ;;
+    memory)
+      timeout 400 python3 bench/grid_memory.py --config "$config" --orderings ${extra//,/ } --json "$OUT/grid-memory-gpu.json" \
+        > "$OUT/grid-memory.log" 2>&1; echo "memory rc $?"; tail -3 "$OUT/grid-memory.log" ;;
     warp)
       cat /tmp/stage/warp.so.xz.part0[0-3] > /tmp/warp.so.xz && sha256sum -c /tmp/stage/warp.so.xz.sha256 || exit 1
       tar -xJf /tmp/stage/rest.tar.xz -C /tmp/site && xz -dc /tmp/warp.so.xz > /tmp/site/warp/bin/warp.so || exit 1

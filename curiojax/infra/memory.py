@@ -14,3 +14,9 @@ def memory_budget() -> int:
     if "bytes_limit" in stats:
         return int(0.7 * stats["bytes_limit"])
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 4
+
+
+def device_memory() -> dict:
+    """The first device's bytes_limit and peak_bytes_in_use (GiB) where it tells them (a GPU), else {}."""
+    stats = jax.local_devices()[0].memory_stats() or {}
+    return {k: stats[k] / 2**30 for k in ("bytes_limit", "peak_bytes_in_use") if k in stats}

@@ -75,13 +75,19 @@ def run_grid(data: LearnData, cfg: GridConfig, key: jax.Array, devices=None) -> 
     key = prng.typed_key(key)
     devices = shard.device_list(devices)
     if cfg.orderings_per_chunk is None:
-        fit = max(1, memory_budget() // bytes_per_ordering(data, cfg))
-        share = shard.shares(cfg.orderings, len(devices))
-        # as few chunks as fit, and equal ones, so that padding adds no ordering it need not
-        cfg = dataclasses.replace(cfg, orderings_per_chunk=-(-share // -(-share // fit)))
+        cfg = dataclasses.replace(cfg, orderings_per_chunk=orderings_per_chunk(data, cfg, len(devices)))
     if len(devices) == 1:
         return _run_grid(data, cfg, key)
     return shard.to_host(_run_grid(data, cfg, key, shard.make_mesh(devices)))
+
+
+def orderings_per_chunk(data: LearnData, cfg: GridConfig, n_devices: int = 1) -> int:
+    """The orderings a device runs at once when the config leaves it open: as few chunks of its share
+    as `memory_budget()` holds by `bytes_per_ordering`, and equal ones, so that padding adds no ordering
+    it need not."""
+    fit = max(1, memory_budget() // bytes_per_ordering(data, cfg))
+    share = shard.shares(cfg.orderings, n_devices)
+    return -(-share // -(-share // fit))
 
 
 # ----------------------------------------------------------------------------------------------
