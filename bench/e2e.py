@@ -149,8 +149,8 @@ def main() -> int:
                                            jax.random.key(learn.seed)))
         grid_warm = time.perf_counter() - t0
     grid_first = sum(v for k, v in parts.items() if k != "ceiling")
-    chunk = gcfg.orderings_per_chunk or orderings_per_chunk(sweep._action_data(data, actions[:size]), gcfg,
-                                                            len(jax.devices()))
+    part = sweep._action_data(data, actions[:size])   # a part's data: what run_grid sizes its chunks by
+    chunk = gcfg.orderings_per_chunk or orderings_per_chunk(part, gcfg, len(jax.devices()))
     ceiling_first = parts.get("ceiling")
     if learn.ceiling and not args.no_warm:
         t0 = time.perf_counter()
@@ -169,9 +169,9 @@ def main() -> int:
                        "features": int(data.X_train.shape[1]), "actions": int(data.y_train.shape[0]),
                        "engine": dcfg.engine, "batch": batches.get("batch"), "config_hash": config_hash(dcfg)},
               "grid": {"cells": len(gcfg.cells), "orderings": gcfg.orderings, "m": gcfg.n_select,
-                       "orderings_per_chunk": chunk, "estimate_gib": chunk * bytes_per_ordering(
-                           sweep._action_data(data, actions[:size]), gcfg) / 2**30},
-              "device_memory_gib": device_memory(),
+                       "orderings_per_chunk": chunk, "estimate_gib": chunk * bytes_per_ordering(part, gcfg) / 2**30},
+              "device_memory_gib": {**device_memory(), "note": "the device's peak over the whole process (data "
+                                    "step included), where the device keeps memory stats (a GPU)"},
               "wall_s": {"imports": t_imports, "data": t_data, "sweep": t_sweep, "report": t_report,
                          "total": total},
               "peak_rss_gib": {**rss, "note": "the process's peak resident memory (ru_maxrss) by the end of "

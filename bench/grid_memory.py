@@ -19,7 +19,6 @@ import json
 import sys
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -49,7 +48,6 @@ def main() -> int:
     S = jax.ShapeDtypeStruct
     data = LearnData(S((n, d), jnp.float32), S((a, n), jnp.int32), S((n_test, d), jnp.float32),
                      S((a, n_test), jnp.int32))
-    shapes = SimpleNamespace(y_train=np.empty((a, n)), X_test=np.empty((n_test, d)))   # what the estimate reads
     rows = []
     for o in args.orderings:
         cfg = dataclasses.replace(sweep.learn.grid(d), orderings=o, orderings_per_chunk=o)
@@ -57,19 +55,19 @@ def main() -> int:
         mem = grid._run_grid.lower(data, cfg, jax.random.key(0)).compile().memory_analysis()
         rows.append(dict(orderings=o, compile_s=time.perf_counter() - t0, temp_gib=mem.temp_size_in_bytes / 2**30,
                          arguments_gib=mem.argument_size_in_bytes / 2**30, outputs_gib=mem.output_size_in_bytes / 2**30,
-                         estimate_gib=o * grid.bytes_per_ordering(shapes, cfg) / 2**30))
+                         estimate_gib=o * grid.bytes_per_ordering(data, cfg) / 2**30))
         print(json.dumps(rows[-1]), file=sys.stderr)
-    slope = None
+    fit = None
     if len(rows) > 1:
         slope, fixed = np.polyfit([r["orderings"] for r in rows], [r["temp_gib"] for r in rows], 1)
-        slope = dict(per_ordering_gib=float(slope), fixed_gib=float(fixed),
-                     estimate_per_ordering_gib=rows[-1]["estimate_gib"] / rows[-1]["orderings"])
+        fit = dict(per_ordering_gib=float(slope), fixed_gib=float(fixed),
+                   estimate_per_ordering_gib=rows[-1]["estimate_gib"] / rows[-1]["orderings"])
     info = device_info()
     path = Path(args.json or f"results/bench/grid-memory-{sweep.name}-{info['platform']}.json")
     write_text_atomic(path, json.dumps(dict(
         benchmark="grid-memory", config=args.config, device=info, shape=dict(n=n, n_test=n_test, d=d, actions=a),
         side_by_side=bool(args.side_by_side) or jax.default_backend() != "cpu",
-        memory_budget_gib=memory_budget() / 2**30, rows=rows, fit=slope), indent=1) + "\n")
+        memory_budget_gib=memory_budget() / 2**30, rows=rows, fit=fit), indent=1) + "\n")
     print(path)
     return 0
 

@@ -39,7 +39,7 @@ from curiojax.benchmarks.learn import same_sums, stage_data
 from curiojax.experiment import config
 from curiojax.infra.io import device_info, write_text_atomic
 from curiojax.infra.memory import device_memory
-from curiojax.learning import grid, learner, stream
+from curiojax.learning import grid, stream
 from curiojax.learning.scaling import pool_stats
 
 
@@ -186,10 +186,7 @@ def main() -> int:
     info = device_info()
     path = Path(args.json or f"results/bench/stream-loops-{sweep.name}-{info['platform']}.json")
     out = dict(benchmark="stream-loops", config=args.config, dataset=args.dataset or f"synthetic {tuple(args.shape)}",
-               device=info, actions=args.actions, svm=dataclasses.asdict(sweep.learn.svm()),
-               slots=learner.slots_for(sweep.learn.grid(int(data.X_train.shape[1])).score_at,
-                                       max(c.n_bootstrap for c in sweep.learn.cells), int(data.X_train.shape[0])),
-               chunks=rows, fit=fit)
+               device=info, actions=args.actions, svm=dataclasses.asdict(sweep.learn.svm()), chunks=rows, fit=fit)
     write_text_atomic(path, json.dumps(out, indent=1) + "\n")
     print(path)
     return 0

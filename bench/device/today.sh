@@ -52,7 +52,8 @@ for step in "$@"; do
         --json "$OUT/stream-loops-$name.json" > "$OUT/stream-loops-$name.log" 2>&1; echo "loops rc $?"
       tail -4 "$OUT/stream-loops-$name.log" ;;
     physics)
-      CURIOJAX_COMPILE_CACHE=/tmp/cc cj bench physics --engine $(e=${extra:-mjx}; echo ${e//,/ }) --batches 4096 --tag gpu-agree --out-dir "$OUT" \
+      engines=${extra:-mjx}
+      CURIOJAX_COMPILE_CACHE=/tmp/cc cj bench physics --engine ${engines//,/ } --batches 4096 --tag gpu-agree --out-dir "$OUT" \
         > "$OUT/physics-agree.log" 2>&1; echo "physics rc $?"; tail -12 "$OUT/physics-agree.log" ;;
     learn)
       CURIOJAX_COMPILE_CACHE=/tmp/cc cj bench learn --pool 3000 --features 35100 --n-select 2500 --n-test 2000 \

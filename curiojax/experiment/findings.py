@@ -108,31 +108,33 @@ def median_interval(d: np.ndarray, rng: np.random.Generator | None = None) -> tu
     """(median, low, high): the median of d (n,) and its 95% percentile bootstrap interval (BOOTSTRAP
     resamples of the n positions, from SEED unless rng)."""
     d = np.asarray(d, np.float64)
-    counts = _resample_counts(len(d)) if rng is None else _counts(rng.integers(0, len(d), (BOOTSTRAP, len(d))), len(d))
+    n = len(d)
+    counts = _resample_counts(n) if rng is None else _draw_counts(rng, n)
     # held[r, j]: resample r's draws among d's j + 1 smallest values; its k-th smallest (0-based) is d's
     # j-th smallest for the first j where held > k: the same numbers as sorting every resample.
-    n = len(d)
+    order = np.argsort(d, kind="stable")
     rank = np.empty(n, np.intp)
-    rank[np.argsort(d, kind="stable")] = np.arange(n)
+    rank[order] = np.arange(n)
     held = counts @ (rank[:, None] <= np.arange(n)[None]).astype(np.float32)   # (BOOTSTRAP, n) draws up to each
-    ordered = np.sort(d)
+    ordered = d[order]
     kth = lambda k: ordered[np.count_nonzero(held <= k, axis=1)]          # noqa: E731
     boots = kth(n // 2) if n % 2 else (kth(n // 2 - 1) + kth(n // 2)) / 2
     lo, hi = np.percentile(boots, [2.5, 97.5])
     return float(np.median(d)), float(lo), float(hi)
 
 
-def _counts(draws: np.ndarray, n: int) -> np.ndarray:
-    """(B, n) float32 how often each of n positions is among each row's draws (B, k) (exact: whole numbers)."""
-    rows = np.arange(draws.shape[0])[:, None]
-    counts = np.bincount((rows * n + draws).ravel(), minlength=draws.shape[0] * n)
-    return counts.reshape(draws.shape[0], n).astype(np.float32)
+def _draw_counts(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(BOOTSTRAP, n) float32: how often each of n positions is drawn in each of BOOTSTRAP resamples of n
+    draws from rng (whole numbers, exact)."""
+    draws = rng.integers(0, n, (BOOTSTRAP, n))
+    rows = np.arange(BOOTSTRAP)[:, None] * n
+    return np.bincount((rows + draws).ravel(), minlength=BOOTSTRAP * n).reshape(BOOTSTRAP, n).astype(np.float32)
 
 
 @functools.lru_cache(maxsize=4)
 def _resample_counts(n: int) -> np.ndarray:
-    """`_counts` of the BOOTSTRAP resamples of n positions from SEED: the same for every interval of n."""
-    return _counts(np.random.default_rng(SEED).integers(0, n, (BOOTSTRAP, n)), n)
+    """`_draw_counts` from SEED: the same for every interval of n differences, so drawn once."""
+    return _draw_counts(np.random.default_rng(SEED), n)
 
 
 def verdict(d: np.ndarray, kind: str) -> dict:
